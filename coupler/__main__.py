@@ -2,7 +2,7 @@
 
 ::
 
-    python -m coupler run CASE.toml --out DIR [--transport inprocess|mpi] [--force]
+    python -m coupler run CASE.toml --out DIR [--transport inprocess|mpi] [--force | --restart]
     python -m coupler replay CASE.toml --role membrane --recording RUN/interface --out DIR
     python -m coupler contract            # the interface contract as a table
     python -m coupler plan CASE.toml      # participants, threads and the mpiexec line
@@ -31,6 +31,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--steps", type=int, default=None, help="override coupling.steps")
     run.add_argument("--timeout", type=float, default=None, help="override coupling.timeout_s")
     run.add_argument("--force", action="store_true", help="overwrite an earlier run in --out")
+    run.add_argument("--restart", action="store_true",
+                     help="continue the run in --out from its checkpoints (coupling.checkpoint_every)")
     run.add_argument("--quiet", action="store_true", help="no progress line")
     rep = sub.add_parser("replay", help="run one participant on a recorded interface")
     rep.add_argument("case")
@@ -51,6 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     part.add_argument("--steps", type=int, default=None)
     part.add_argument("--transfer", default=None)
     part.add_argument("--quiet", action="store_true")
+    part.add_argument("--restart", action="store_true")
     return p
 
 
@@ -60,7 +63,8 @@ def main(argv=None) -> int:
     if args.command == "participant":
         from coupler.launch import worker_main
 
-        return worker_main(args.role, args.case, args.out, args.steps, args.transfer, args.quiet)
+        return worker_main(args.role, args.case, args.out, args.steps, args.transfer, args.quiet,
+                           args.restart)
     from coupler.participant import ParticipantFailed, RunTimeout
 
     try:
@@ -84,7 +88,7 @@ def main(argv=None) -> int:
 
             summary = run_case(case, args.out, transport=args.transport, force=args.force,
                                transfer=args.transfer, timeout_s=args.timeout,
-                               progress=not args.quiet)
+                               progress=not args.quiet, restart=args.restart)
         else:
             from coupler.launch import replay_case
 

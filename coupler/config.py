@@ -13,6 +13,7 @@ Example::
     steps = 200
     scheme = "serial"          # or "concurrent"
     record_every = 0           # 0: no interface recording
+    checkpoint_every = 0       # 0: no checkpoints (K: every K steps, for --restart)
     [coupling.threads]
     flow = 2                   # 0 (default): share the cores automatically
     [coupling.solvers]
@@ -115,6 +116,10 @@ class CouplingConfig:
     record_every : int
         Record every interface field each ``k`` steps to ``<out>/interface/``;
         0 records nothing; 1 is needed for replay.
+    checkpoint_every : int
+        Every participant writes a checkpoint ``<out>/checkpoints/<role>.ckpt.h5`` after
+        each ``K`` steps (:mod:`coupler.restart`), from which ``--restart`` continues the
+        run bitwise; 0 (default): no checkpoints.
     cores : int
         Cores to share between the participants; 0: those of this machine.
     threads : Threads
@@ -132,6 +137,7 @@ class CouplingConfig:
     transport: TransportKind = TransportKind.MPI
     transfer: Transfer = Transfer.AUTO
     record_every: int = 0
+    checkpoint_every: int = 0
     cores: int = 0
     threads: Threads = field(default_factory=Threads)
     solvers: Solvers = field(default_factory=Solvers)
@@ -141,6 +147,8 @@ class CouplingConfig:
     def __post_init__(self):
         require(self.steps >= 1, "steps", "must be >= 1")
         require(self.record_every >= 0, "record_every", "must be >= 0 (0: no recording)")
+        require(self.checkpoint_every >= 0, "checkpoint_every",
+                f"must be >= 0 (0: no checkpoints), got {self.checkpoint_every}")
         require(self.cores >= 0, "cores", "must be >= 0 (0: all cores)")
         require(self.timeout_s >= 0, "timeout_s", "must be >= 0 (0: no limit)")
 

@@ -14,6 +14,11 @@ every process stops at once (a crash in native code leaves its traceback in
 :class:`~coupler.participant.ParticipantFailed` with that participant's error.
 ``coupling.timeout_s`` (or ``timeout_s=``) is a watchdog on the whole job.
 
+``coupling.checkpoint_every`` makes every participant checkpoint itself, and
+``restart=True`` (``--restart``) continues a run from its checkpoints in the same
+folder (:mod:`coupler.restart`): the folder is checked first and nothing of the
+earlier run is removed before the checks pass (only its failure reports then).
+
 At the end (:func:`finish_run`) the diagnostics of every participant go into one
 time series ``DIR/run.h5`` (group ``diagnostics/``, names ``<role>.<quantity>``),
 ``summary.json`` gets the final values, the timings and the run's set-up, and
@@ -68,7 +73,7 @@ def participant_env(threads: int) -> dict:
 
 
 def mpi_command(case: CoupledCase, out_dir, transfer: str | None = None,
-                steps: int | None = None, quiet: bool = False) -> list:
+                steps: int | None = None, quiet: bool = False, restart: bool = False) -> list:
     """The MPMD ``mpiexec`` command line of ``case`` (one block per participant present)."""
     threads = case.threads()
     cmd = [str(mpiexec())]
@@ -86,6 +91,8 @@ def mpi_command(case: CoupledCase, out_dir, transfer: str | None = None,
             cmd += ["--transfer", transfer]
         if quiet:
             cmd.append("--quiet")
+        if restart:
+            cmd.append("--restart")
     return cmd
 
 
@@ -100,14 +107,14 @@ def _recorders(case: CoupledCase, out_dir):
 
 def run_case(case: CoupledCase, out_dir, *, transport: str | None = None, force: bool = False,
              transfer: str | None = None, timeout_s: float | None = None,
-             progress: bool = True, capture: bool = False) -> dict:
+             progress: bool = True, capture: bool = False, restart: bool = False) -> dict:
     """Run a coupled case into ``out_dir``; return the summary.
 
     Parameters
     ----------
     case : CoupledCase
     out_dir : path-like
-        Run folder; refused if it holds an earlier run unless ``force``.
+        Run folder; refused if it holds an earlier run unless ``force`` (or ``restart``).
     transport : {"inprocess", "mpi"}, optional
         Overrides ``coupling.transport``.
     transfer : {"auto", "shared", "messages"}, optional
@@ -119,6 +126,10 @@ def run_case(case: CoupledCase, out_dir, *, transport: str | None = None, force:
     capture : bool
         MPI: capture the participants' output (returned in the summary's
         ``"log"``, or in the error) instead of passing it through.
+    restart : bool
+        Continue the run in ``out_dir`` from its checkpoints
+        (:func:`coupler.restart.check_restart` says what is refused); the run's
+        outputs are then those of the whole run, step 0 to ``coupling.steps``.
 
     Raises
     ------
@@ -126,31 +137,39 @@ def run_case(case: CoupledCase, out_dir, *, transport: str | None = None, force:
         Before anything is written: a refused run folder, no mpiexec, or a
         participant's table refused by its adapter, or a contract mismatch
         between the declarations (each participant is built and declares here
-        first).
+        first), a participant that cannot be checkpointed with
+        ``checkpoint_every > 0`` or ``restart``, or a refused restart.
     ParticipantFailed
         A participant failed; all were stopped.
     RunTimeout
         The watchdog fired.
     """
     from coupler.registry import create
+    from coupler.restart import check_restart, prepare_restart, require_checkpointing
 
     kind = TransportKind(transport or case.coupling.transport)
-    check_run_dir(out_dir, force)
+    if restart:
+        check_restart(case, out_dir, force)
+    else:
+        check_run_dir(out_dir, force)
     if kind is TransportKind.MPI:
         mpiexec()
     participants = [create(r, case) for r in case.roles]
     check_declarations([p.declare() for p in participants], case.coupling.scheme)
-    out = prepare_run_dir(out_dir, force)
+    if case.coupling.checkpoint_every or restart:
+        require_checkpointing(participants,
+                              "--restart" if restart else "coupling.checkpoint_every")
+    out = prepare_restart(out_dir) if restart else prepare_run_dir(out_dir, force)
     write_resolved_case(out, case)
     limit = case.coupling.timeout_s if timeout_s is None else timeout_s
     if kind is TransportKind.INPROCESS:
-        return _run_inprocess(case, participants, out, progress, limit)
+        return _run_inprocess(case, participants, out, progress, limit, restart)
     del participants
     return _run_mpi(case, out, transfer or case.coupling.transfer.value, limit, capture,
-                    not progress)
+                    not progress, restart)
 
 
-def _run_inprocess(case, participants, out, progress, limit):
+def _run_inprocess(case, participants, out, progress, limit, restart=False):
     from coupler.progress import Progress
     from coupler.transports.inprocess import run_inprocess
 
@@ -159,10 +178,13 @@ def _run_inprocess(case, participants, out, progress, limit):
     t0 = time.perf_counter()
     results = run_inprocess(participants, n, case.coupling.scheme, threads=case.threads(),
                             out_dir=out, recorders=_recorders(case, out),
-                            on_step=lambda s: bar.update(s + 1), timeout_s=limit or None)
+                            on_step=lambda s: bar.update(s + 1), timeout_s=limit or None,
+                            checkpoint_every=case.coupling.checkpoint_every, restart=restart)
     bar.close()
-    return finish_run(out, case, results, {"transport": "inprocess",
-                                           "wall_s": time.perf_counter() - t0})
+    info = {"transport": "inprocess", "wall_s": time.perf_counter() - t0}
+    if restart:
+        info["restarted_from"] = results[0].first_step
+    return finish_run(out, case, results, info)
 
 
 def _failure(out: Path) -> ParticipantFailed | None:
@@ -179,8 +201,9 @@ def _failure(out: Path) -> ParticipantFailed | None:
     return None
 
 
-def _run_mpi(case, out, transfer, limit, capture, quiet=False):
-    cmd = mpi_command(case, out, transfer, steps=case.coupling.steps, quiet=quiet)
+def _run_mpi(case, out, transfer, limit, capture, quiet=False, restart=False):
+    cmd = mpi_command(case, out, transfer, steps=case.coupling.steps, quiet=quiet,
+                      restart=restart)
     t0 = time.perf_counter()
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "HYDI_", "HYDRA_"))}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE if capture else None,
@@ -230,11 +253,12 @@ def _read_json(path):
 
 
 def worker_main(role: str, case_path, out_dir, steps: int | None = None,
-                transfer: str | None = None, quiet: bool = False) -> int:
+                transfer: str | None = None, quiet: bool = False, restart: bool = False) -> int:
     """One MPI participant process (``python -m mpi4py -m coupler participant ...``).
 
     On any error it writes ``failed.<role>.txt`` into ``out_dir`` and aborts the
-    whole MPI job.
+    whole MPI job.  ``restart``: continue from its checkpoint (the launcher has
+    checked the folder, :func:`run_case`).
     """
     from mpi4py import MPI
 
@@ -260,14 +284,19 @@ def worker_main(role: str, case_path, out_dir, steps: int | None = None,
         t0 = time.perf_counter()
         result = run_participant(participant, link, n, case.coupling.scheme,
                                  threads=case.threads()[role], out_dir=out, recorder=rec,
-                                 on_step=lambda s: bar.update(s + 1))
+                                 on_step=lambda s: bar.update(s + 1),
+                                 checkpoint_every=case.coupling.checkpoint_every,
+                                 restart=restart)
         bar.close()
         result.summary[f"{role}.process_threads"] = int(os.environ.get("NUMBA_NUM_THREADS", 0))
         results = link.gather(result)
         if world.rank == 0:
-            finish_run(out, case, results, {"transport": "mpi", "transfer": link.transfer,
-                                            "shared_fields": sorted(link.shm_readers),
-                                            "wall_s": time.perf_counter() - t0})
+            info = {"transport": "mpi", "transfer": link.transfer,
+                    "shared_fields": sorted(link.shm_readers),
+                    "wall_s": time.perf_counter() - t0}
+            if restart:
+                info["restarted_from"] = results[0].first_step
+            finish_run(out, case, results, info)
     except BaseException as exc:
         msg = describe_exception(exc)
         import traceback
@@ -306,6 +335,7 @@ def finish_run(out_dir, case: CoupledCase, results, info: dict) -> dict:
             w.diagnostics(s, float(s + 1), **{k: float(v[i]) for k, v in series.items()})
     n = case.coupling.steps
     wall = float(info.get("wall_s", math.nan))
+    run_steps = n - int(info.get("restarted_from", 0))
     summary = {
         "roles": list(case.roles),
         "solvers": {r: case.solver(r) for r in case.roles},
@@ -313,7 +343,7 @@ def finish_run(out_dir, case: CoupledCase, results, info: dict) -> dict:
         "scheme": case.coupling.scheme.value,
         **info,
         "threads": case.threads(),
-        "time_per_step_s": wall / n,
+        "time_per_step_s": wall / max(run_steps, 1),
         "timings_s": {r.role: r.timings for r in results},
         "timings_warm_s": {r.role: r.warm for r in results},
         "exchange_fraction": {r.role: r.timings["exchange"] / max(r.timings["total"], 1e-300)
@@ -324,6 +354,8 @@ def finish_run(out_dir, case: CoupledCase, results, info: dict) -> dict:
         summary.update(r.summary)
     if case.coupling.record_every:
         summary["recording"] = str(out / "interface")
+    if case.coupling.checkpoint_every:
+        summary["checkpoints"] = str(out / "checkpoints")
     write_summary(out, summary)
     if case.coupling.plots and series:
         plot_diagnostics(out, np.asarray(steps) + 1.0, series)
@@ -404,7 +436,7 @@ def coupled_main(role: str, argv=None) -> int:
     role : str
         The solver's role.
     argv : list of str, optional
-        ``CASE --out DIR [--steps N] [--transfer auto|shared|messages]``.
+        ``CASE --out DIR [--steps N] [--transfer auto|shared|messages] [--restart]``.
     """
     import argparse
 
@@ -413,5 +445,7 @@ def coupled_main(role: str, argv=None) -> int:
     p.add_argument("--out", required=True)
     p.add_argument("--steps", type=int, default=None)
     p.add_argument("--transfer", default=None)
+    p.add_argument("--restart", action="store_true")
     args = p.parse_args(argv)
-    return worker_main(role, args.case, args.out, args.steps, args.transfer)
+    return worker_main(role, args.case, args.out, args.steps, args.transfer,
+                       restart=args.restart)

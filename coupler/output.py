@@ -27,8 +27,8 @@ import numpy as np
 from coupler.caseio import as_dict
 from coupler.errors import CaseError, RunDirError
 
-__all__ = ["check_run_dir", "check_output", "prepare_run_dir", "RunWriter", "read_lattice",
-           "read_diagnostics", "write_summary", "write_resolved_case"]
+__all__ = ["check_run_dir", "check_output", "prepare_run_dir", "RunWriter", "resume_run_writer",
+           "read_lattice", "read_diagnostics", "write_summary", "write_resolved_case"]
 
 
 def check_run_dir(path, force: bool = False) -> Path:
@@ -70,7 +70,7 @@ def check_output(path, participant: str, force: bool = False, restart: bool = Fa
     if force:
         raise CaseError("--restart and --force exclude each other")
     if not has_checkpoint(path / "checkpoints", participant):
-        raise CaseError(f"--restart: no checkpoint in {path}/checkpoints")
+        raise CaseError(f"--restart: no checkpoint of {participant!r} in {path}/checkpoints")
     return path
 
 
@@ -244,6 +244,7 @@ class RunWriter:
         """Append buffered diagnostics rows to the file and flush it to disk."""
         if self._diag_rows:
             grp = self.file.require_group("diagnostics")
+            grp.attrs["keys"] = json.dumps(self._diag_keys)  # HDF5 lists them sorted
             for key in self._diag_keys:
                 values = np.array([r[key] for r in self._diag_rows],
                                   dtype=np.int64 if key == "step" else np.float64)
@@ -324,6 +325,56 @@ class RunWriter:
         tmp = self.xdmf_path.with_suffix(".xdmf.tmp")
         tmp.write_text("\n".join(out))
         tmp.replace(self.xdmf_path)
+
+
+def resume_run_writer(out_dir, name: str, step: int, **kwargs) -> RunWriter:
+    """A :class:`RunWriter` continuing ``<name>.h5`` of an interrupted run (a restart).
+
+    The lattice frames, mesh frames and diagnostics rows of the earlier file up to
+    ``step`` (inclusive) are copied into a new file, later ones dropped, so the file
+    holds one series without the frames the interrupted run wrote after its
+    checkpoint.  The earlier file is kept as ``.<name>.h5.before-restart`` until the
+    copy is done (and used again if a restart was interrupted while copying).
+    """
+    import h5py
+
+    out = Path(out_dir)
+    src, old = out / f"{name}.h5", out / f".{name}.h5.before-restart"
+    if not old.is_file():
+        if not src.is_file():
+            return RunWriter(out, name, **kwargs)
+        src.replace(old)
+    writer = RunWriter(out, name, **kwargs)
+    with h5py.File(old, "r") as f:
+        frames = sorted(int(k) for k in f["fields"]) if "fields" in f else []
+        for s in (s for s in frames if s <= step):
+            g = f[f"fields/{s:09d}"]
+            data = {}
+            for key, d in g.items():
+                a = d[...]
+                data[key] = (np.transpose(a, (3, 2, 1, 0)) if a.ndim == 4 else a.T)
+            writer.write_lattice(s, float(g.attrs["time"]), data)
+        mesh = f["mesh"] if "mesh" in f else {}
+        topologies = sorted(int(k[9:]) for k in mesh if k.startswith("topology_"))
+        for s in sorted(int(k) for k in mesh if k.isdigit()):
+            if s > step:
+                continue
+            g = mesh[f"{s:09d}"]
+            topo = max(t for t in topologies if t <= s)
+            writer.write_mesh(s, float(g.attrs["time"]), g["points"][...],
+                              mesh[f"topology_{topo:09d}"][...],
+                              point_data={k: v[...] for k, v in g.get("node", {}).items()},
+                              cell_data={k: v[...] for k, v in g.get("cell", {}).items()})
+        if "diagnostics" in f:
+            d = f["diagnostics"]
+            keys = json.loads(d.attrs["keys"]) if "keys" in d.attrs else list(d)
+            cols = {k: d[k][...] for k in keys}
+            for i in np.nonzero(cols["step"] <= step)[0]:
+                writer.diagnostics(**{k: (int(cols[k][i]) if k == "step" else float(cols[k][i]))
+                                      for k in keys})
+    writer.flush()
+    old.unlink()
+    return writer
 
 
 def read_lattice(h5_path, step: int | None = None, name: str = "velocity") -> np.ndarray:

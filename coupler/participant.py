@@ -13,6 +13,10 @@ be receive buffers or views of a shared-memory window): copy what must be kept
 (``once`` fields such as the triangles are the participant's to keep).  Arrays
 returned as outputs are copied or sent before the participant runs again, so a
 participant may return views of its own state.
+
+A participant that implements :meth:`Participant.checkpoint_state` and
+:meth:`Participant.restore_state` can be checkpointed every ``checkpoint_every`` steps
+and restarted bitwise (:mod:`coupler.restart`); the loop does the rest.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import numpy as np
 
 from coupler.contract import INIT, ContractError, Declaration, Plan, Scheme, check_array, \
     check_declarations
+from coupler.errors import CaseError
 
 __all__ = ["Participant", "Context", "Result", "run_participant", "apply_threads", "Aborted",
            "ParticipantFailed", "RunTimeout"]
@@ -59,6 +64,12 @@ class Context:
         The checked routing (shapes of every routed field).
     link : Link, optional
         The transport (for :meth:`output_buffer`).
+    restart_step : int or None
+        None for a new run; ``k`` when the run continues from the checkpoint of step
+        ``k``: :meth:`Participant.restore_state` follows :meth:`Participant.initialize`,
+        so initialize may skip work whose result it replaces (a spin-up) and must not
+        write again what the earlier run wrote (the first frame of its output files:
+        :func:`coupler.output.resume_run_writer` keeps the earlier frames up to ``k``).
     """
 
     role: str
@@ -68,6 +79,7 @@ class Context:
     out_dir: Path | None
     plan: Plan
     link: object = None
+    restart_step: int | None = None
 
     def output_buffer(self, name: str, step: int):
         """An array the participant may fill with its write of ``name`` at ``step``
@@ -87,7 +99,9 @@ class Participant(abc.ABC):
     """Base class of a coupled solver's adapter.
 
     Subclasses set :attr:`role` and implement :meth:`declare`, :meth:`initialize`
-    and :meth:`advance`; :meth:`diagnostics` and :meth:`finalize` are optional.
+    and :meth:`advance`; :meth:`diagnostics` and :meth:`finalize` are optional, and
+    so are :meth:`checkpoint_state` and :meth:`restore_state` (needed for
+    ``coupling.checkpoint_every > 0``).
     The registry (:mod:`coupler.registry`) builds it as ``cls(section, case)``
     with ``section`` the raw TOML table of its role and ``case`` the
     :class:`coupler.config.CoupledCase`.
@@ -141,6 +155,35 @@ class Participant(abc.ABC):
         """Release resources; return scalar results for ``summary.json``."""
         return {}
 
+    def checkpoint_state(self) -> tuple[dict, dict]:
+        """Everything the later steps depend on, at the end of a step (optional).
+
+        Called after all the participant's stages of a checkpoint step.  The in-flight
+        interface fields and the diagnostics series are saved by the loop; the
+        participant gives its own state: whatever :meth:`advance`, :meth:`diagnostics`
+        or :meth:`finalize` read later that is not rebuilt by :meth:`initialize` from the
+        case alone (fields, counters, held values).
+
+        Returns
+        -------
+        arrays : dict
+            ``{key: ndarray}`` (keys without ``/``), stored exactly; copies or views
+            (they are written before the participant runs again).
+        meta : dict
+            JSON-able scalars (floats round-trip exactly through JSON).
+        """
+        raise NotImplementedError(f"{type(self).__name__} cannot be checkpointed")
+
+    def restore_state(self, arrays: Mapping[str, np.ndarray], meta: dict) -> None:
+        """Restore what :meth:`checkpoint_state` returned (optional).
+
+        Called after :meth:`initialize` (with ``context.restart_step`` set) and before
+        the first step of the restarted run; afterwards the participant must be in the
+        state it had at the checkpoint, so the restarted run is bitwise the
+        uninterrupted one.
+        """
+        raise NotImplementedError(f"{type(self).__name__} cannot be restored")
+
 
 @dataclass
 class Result:
@@ -165,6 +208,9 @@ class Result:
         of the run, from 8 steps on; ``{}`` otherwise), with ``"since_start_s"``: steady
         per-step costs are ``(end - warm) / (nsteps - step)``, free of start-up costs
         (first calls, first touch of memory, partners still setting up).
+    first_step : int
+        The first step this run computed: 0, or the checkpoint's step after a restart
+        (``steps`` and ``diagnostics`` then include the rows restored from it).
     """
 
     role: str
@@ -173,6 +219,7 @@ class Result:
     summary: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     warm: dict = field(default_factory=dict)
+    first_step: int = 0
 
 
 def apply_threads(threads: int) -> None:
@@ -203,11 +250,12 @@ def _check_outputs(plan: Plan, role: str, where: str, outputs, expected) -> dict
 
 def run_participant(participant: Participant, link, nsteps: int, scheme=Scheme.SERIAL, *,
                     threads: int = 1, out_dir=None, recorder=None,
-                    on_step: Callable[[int], None] | None = None) -> Result:
+                    on_step: Callable[[int], None] | None = None, checkpoint_every: int = 0,
+                    restart: bool = False) -> Result:
     """The standard loop of one participant.
 
     initialize -> for each step, for each of its stages: read inputs, advance,
-    write outputs -> diagnostics -> finalize.
+    write outputs -> diagnostics (-> checkpoint) -> finalize.
 
     Parameters
     ----------
@@ -224,6 +272,11 @@ def run_participant(participant: Participant, link, nsteps: int, scheme=Scheme.S
         Records this participant's writes.
     on_step : callable, optional
         Called with the step number after each step (progress).
+    checkpoint_every : int
+        Save a checkpoint into ``out_dir/checkpoints`` after each step ``s`` with
+        ``(s + 1) % checkpoint_every == 0`` (:mod:`coupler.restart`); 0: never.
+    restart : bool
+        Continue from this participant's checkpoint in ``out_dir/checkpoints``.
 
     Returns
     -------
@@ -233,32 +286,49 @@ def run_participant(participant: Participant, link, nsteps: int, scheme=Scheme.S
     apply_threads(threads)
     timings = {"exchange": 0.0}
     t_start = time.perf_counter()
+    restored = None
+    if checkpoint_every or restart:
+        from coupler.restart import load_restart, require_checkpointing
+
+        why = "--restart" if restart else "coupling.checkpoint_every"
+        require_checkpointing([participant], why)
+        if checkpoint_every and out_dir is None:
+            raise CaseError("coupling.checkpoint_every: the checkpoints need a run folder")
     declarations = link.gather_declarations(participant.declare())
     plan = check_declarations(declarations, scheme)
+    if restart:
+        restored = load_restart(out_dir, role, plan, nsteps)
     link.setup(plan, nsteps)
     if recorder is not None:
-        recorder.start(plan, nsteps, declarations)
+        recorder.start(plan, nsteps, declarations,
+                       restart_step=None if restored is None else restored.step)
     try:
         return _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step,
-                     timings, t_start)
+                     timings, t_start, int(checkpoint_every), restored)
     finally:
         if recorder is not None:
             recorder.close()
 
 
-def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, timings, t_start):
+def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, timings, t_start,
+          every=0, restored=None):
     role = participant.role
+    first = 0 if restored is None else restored.step
     context = Context(role=role, nsteps=int(nsteps), scheme=plan.scheme, threads=int(threads),
-                      out_dir=None if out_dir is None else Path(out_dir), plan=plan, link=link)
+                      out_dir=None if out_dir is None else Path(out_dir), plan=plan, link=link,
+                      restart_step=None if restored is None else first)
 
     fields = timings.setdefault("fields", {})
 
-    def write(name, step, array):
+    def write(name, step, array, receivers=None, record=True):
         t = time.perf_counter()
-        if recorder is not None:
+        if recorder is not None and record:
             recorder.write(name, step, array)
-        receivers = plan.receivers(name, step, nsteps)
-        if receivers or link.wants_all:
+        if receivers is None:
+            receivers = plan.receivers(name, step, nsteps)
+            if receivers or link.wants_all:
+                link.send(name, step, array, receivers)
+        elif receivers:
             link.send(name, step, array, receivers)
         key = f"send {name}"
         fields[key] = fields.get(key, 0.0) + time.perf_counter() - t
@@ -278,16 +348,37 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
                               participant.initialize(context, init_in), plan.init_outputs(role))
     timings["initialize"] = time.perf_counter() - t0
     apply_threads(threads)  # numba may have been imported by initialize
+    result = Result(role=role, first_step=first)
+    if restored is not None:
+        from coupler.restart import inflight_receivers, init_receivers
     t0 = time.perf_counter()
     for name, array in init_out.items():
-        write(name, INIT, array)
+        # a restart sends them only to the readers that read them inside initialize
+        write(name, INIT, array, None if restored is None else init_receivers(plan, name, nsteps))
     timings["exchange"] += time.perf_counter() - t0
-    result = Result(role=role)
+    if restored is not None:
+        t0 = time.perf_counter()
+        participant.restore_state(restored.arrays, restored.meta)
+        timings["initialize"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for name, array in restored.inflight.items():
+            write(name, first - 1, array, inflight_receivers(plan, name, first, nsteps),
+                  record=False)
+        timings["exchange"] += time.perf_counter() - t0
+        result.steps = list(restored.steps)
+        result.diagnostics = {k: list(v) for k, v in restored.diagnostics.items()}
+    if every:
+        from coupler.restart import CHECKPOINTS, inflight_fields, save_coupled
+
+        inflight = set(inflight_fields(plan, role))
+        kept = {}
+        timings["checkpoint"] = 0.0
     stages = plan.stages_of(role)
     for s in stages:
         timings[s] = 0.0
     warm_step = nsteps // 4 if nsteps >= 8 else -1
-    for step in range(nsteps):
+    for step in range(first, nsteps):
+        saving = every and (step + 1) % every == 0
         for stage in stages:
             t0 = time.perf_counter()
             inputs = {}
@@ -307,6 +398,8 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
             fields["release"] = fields.get("release", 0.0) + time.perf_counter() - t2
             for name, array in outputs.items():
                 write(name, step, array)
+                if saving and name in inflight:
+                    kept[name] = np.array(array, copy=True)
             t3 = time.perf_counter()
             timings[stage] += t2 - t1
             timings["exchange"] += (t1 - t0) + (t3 - t2)
@@ -319,6 +412,12 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
             result.steps.append(step)
             for key, value in diag.items():
                 result.diagnostics.setdefault(f"{role}.{key}", []).append(float(value))
+        if saving:
+            t0 = time.perf_counter()
+            save_coupled(Path(out_dir) / CHECKPOINTS, role, plan.roles, step + 1, participant,
+                         kept, result, plan.scheme.value)
+            kept = {}
+            timings["checkpoint"] += time.perf_counter() - t0
         if step + 1 == warm_step:
             result.warm = {"step": warm_step, "since_start_s": time.perf_counter() - t_start,
                            "loop": {k: (dict(v) if isinstance(v, dict) else v)

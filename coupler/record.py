@@ -61,28 +61,47 @@ class Recorder:
         self.role, self.every = role, int(every)
         self.file = None
 
-    def start(self, plan: Plan, nsteps: int, declarations) -> None:
-        """Open the file and store the run's metadata."""
+    def start(self, plan: Plan, nsteps: int, declarations, restart_step: int | None = None) -> None:
+        """Open the file and store the run's metadata.
+
+        With ``restart_step`` (a restarted run) an existing recording is continued: the
+        writes before that step are kept, later ones dropped, and the length set to
+        ``nsteps``.
+        """
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.nsteps = nsteps
+        self.nrec = -(-nsteps // self.every)
+        if restart_step is not None and self.path.is_file():
+            self.file = h5py.File(self.path, "a")
+            self.file.attrs["nsteps"] = int(nsteps)
+            for name in list(self.file.get("data", ())):
+                data, steps = self.file[f"data/{name}"], self.file[f"steps/{name}"]
+                kept = steps[...][:self.nrec]
+                kept[kept >= restart_step] = -1
+                data.resize(self.nrec, axis=0)
+                steps.resize(self.nrec, axis=0)
+                steps[...] = np.concatenate([kept, np.full(self.nrec - len(kept), -1, np.int64)])
+            return
         self.file = h5py.File(self.path, "w")
         self.file.attrs.update(role=self.role, nsteps=int(nsteps), scheme=plan.scheme.value,
                                every=self.every,
                                declarations=json.dumps([declaration_to_json(d)
                                                         for d in declarations]))
-        self.nsteps = nsteps
-        self.nrec = -(-nsteps // self.every)
 
     def write(self, name: str, step: int, array: np.ndarray) -> None:
         """Record the write of ``name`` at ``step`` (if ``step`` is a recorded step)."""
         if step == INIT:
-            self.file.create_dataset(f"init/{name}", data=array)
+            if f"init/{name}" not in self.file:  # a restart continues the earlier recording
+                self.file.create_dataset(f"init/{name}", data=array)
             return
         if step % self.every:
             return
         if f"data/{name}" not in self.file:
             self.file.create_dataset(f"data/{name}", shape=(self.nrec,) + array.shape,
+                                     maxshape=(None,) + array.shape,
                                      dtype=array.dtype, chunks=(1,) + array.shape)
-            self.file.create_dataset(f"steps/{name}", data=np.full(self.nrec, -1, np.int64))
+            self.file.create_dataset(f"steps/{name}", data=np.full(self.nrec, -1, np.int64),
+                                     maxshape=(None,))
         i = step // self.every
         self.file[f"data/{name}"][i] = array
         self.file[f"steps/{name}"][i] = step

@@ -18,7 +18,8 @@ from the wrong step, a missed delivery) changes the numbers.
 
 Each takes ``fail_at_step`` (raise at that step, to test failure handling),
 ``crash`` (a segmentation fault there instead) and ``sleep_s`` (pause per step, to
-test that a failure stops a slow run).
+test that a failure stops a slow run), and implements ``checkpoint_state`` /
+``restore_state`` (coupled checkpoints, :mod:`coupler.restart`).
 """
 
 from __future__ import annotations
@@ -145,6 +146,13 @@ class ToyMembrane(Participant):
     def finalize(self):
         return {"d_max": self.damage}
 
+    def checkpoint_state(self):
+        return {"x": self.x}, {"damage": self.damage}
+
+    def restore_state(self, arrays, meta):
+        self.x[...] = arrays["x"]
+        self.damage = float(meta["damage"])
+
 
 @dataclass(frozen=True)
 class ToyFlowConfig:
@@ -257,6 +265,16 @@ class ToyFlow(Participant):
     def finalize(self):
         return {"zero_copy_writes": self.zero_copy_writes}
 
+    def checkpoint_state(self):
+        return ({"velocity": self.velocity, "inside": self.inside, "momentum": self.momentum},
+                {"zero_copy_writes": self.zero_copy_writes})
+
+    def restore_state(self, arrays, meta):
+        self.velocity = np.array(arrays["velocity"])  # not a window slot of the earlier run
+        self.inside[...] = arrays["inside"]
+        self.momentum[...] = arrays["momentum"]
+        self.zero_copy_writes = int(meta["zero_copy_writes"])
+
 
 @dataclass(frozen=True)
 class ToyTransportConfig:
@@ -321,3 +339,15 @@ class ToyTransport(Participant):
 
     def finalize(self):
         return {"c_inside": self.c}
+
+    def checkpoint_state(self):
+        return ({"tracer": self.tracer, "centroid": self.centroid},
+                {"c": self.c, "inside_volume": self.inside_volume,
+                 "wall_speed_x": self.wall_speed_x})
+
+    def restore_state(self, arrays, meta):
+        self.tracer[...] = arrays["tracer"]
+        self.centroid = np.array(arrays["centroid"])
+        self.c = float(meta["c"])
+        self.inside_volume = float(meta["inside_volume"])
+        self.wall_speed_x = float(meta["wall_speed_x"])

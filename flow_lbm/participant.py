@@ -42,6 +42,13 @@ Scenes (``[flow] scene``):
 ``flow.velocity`` is a required contract field; when no partner reads it, the array returned
 each step is refreshed only every ``check_every`` steps (and the box around the membrane every
 step, for the interpolation), which saves a full-lattice pass per step.
+
+Checkpoints of a coupled run (:mod:`coupler.restart`): the solver state
+(:meth:`FlowSolver.state_arrays`: populations, time step and so the AA parity, force field,
+relaxation times per node), the velocity field last returned (it is refreshed only every
+``check_every`` steps when unread), the box of the last spreading, the step counter, the last
+checked speed and the mass-levelling target. A restarted run skips the spin-up (the state
+replaces it).
 """
 
 from __future__ import annotations
@@ -436,7 +443,8 @@ class FlowParticipant(Participant):
         self.mass_target = None
         if self._cs is not None and self._levels_mass(s):
             self.mass_target = s.interior_mass()
-        self._step_solver(self.cfg.spinup_steps)
+        if context.restart_step is None:  # a restart restores the state after it
+            self._step_solver(self.cfg.spinup_steps)
         self.u = np.zeros((3,) + self.shape)
         self.u_after = np.zeros((3,) + self.shape)  # velocity after the step (box / output)
         self.velocity_read = "flow.velocity" in context.plan.readers
@@ -452,10 +460,13 @@ class FlowParticipant(Participant):
         macroscopic_velocity(s, self.u)
         self.writer = None
         if self.cfg.output_every and context.out_dir is not None:
-            from coupler.output import RunWriter
+            from coupler.output import RunWriter, resume_run_writer
 
-            self.writer = RunWriter(context.out_dir, "flow")
-            self._write(0)
+            if context.restart_step is None:
+                self.writer = RunWriter(context.out_dir, "flow")
+                self._write(0)
+            else:
+                self.writer = resume_run_writer(context.out_dir, "flow", context.restart_step)
         out = {"flow.velocity": self.u}
         if "membrane.triangles" in inputs:
             self.triangles = np.array(inputs["membrane.triangles"], dtype=np.int64)
@@ -637,10 +648,23 @@ class FlowParticipant(Participant):
         out.update({f"time_{k}_s": v for k, v in self.timings.items()})
         return out
 
-    # restart support (bitwise: FlowSolver.state_arrays)
-    def state_arrays(self) -> dict:
-        return self.solver.state_arrays()
+    def checkpoint_state(self):
+        arrays = {f"solver.{k}": v for k, v in self.solver.state_arrays().items()}
+        arrays["u"] = self.u
+        if self.force_box is not None:
+            arrays["force_box"] = np.array([(b.start, b.stop) for b in self.force_box[1:]],
+                                           dtype=np.int64)
+        return arrays, {"step_count": self.step_count, "max_speed": float(self.max_speed),
+                        "mass_target": None if self.mass_target is None
+                        else float(self.mass_target)}
 
-    def load_state(self, arrays: dict) -> None:
-        self.solver.load_state(arrays)
-        self.force_box = None
+    def restore_state(self, arrays, meta):
+        self.solver.load_state({k[7:]: v for k, v in arrays.items() if k.startswith("solver.")})
+        # an array of its own: under MPI self.u may have been a window slot
+        self.u = np.array(arrays["u"], dtype=np.float64, order="C")
+        box = arrays.get("force_box")
+        self.force_box = None if box is None else (slice(None),) + tuple(
+            slice(int(lo), int(hi)) for lo, hi in box)
+        self.step_count = int(meta["step_count"])
+        self.max_speed = float(meta["max_speed"])
+        self.mass_target = meta["mass_target"]

@@ -28,6 +28,10 @@ inertia tensor of the enclosed volume (:func:`inertia_ellipsoid`), the Taylor de
 ``D_taylor = (L - B)/(L + B)`` of the equivalent ellipsoid's axes in the shear (x-z) plane
 and the inclination ``theta`` (radians, of the major axis to the x axis), the measures the
 capsule-in-shear literature reports.
+
+Checkpoints of a coupled run (:mod:`coupler.restart`): :meth:`Membrane.state_arrays` (positions,
+damage history and factor, viscous branch, step and time), the held diagnostics (with
+``diagnostics_every > 1``), the first-damage record and the reference volume.
 """
 
 from __future__ import annotations
@@ -138,10 +142,14 @@ class MembraneParticipant(Participant):
         self.writer = None
         self._vel = np.zeros_like(m.positions)
         if self.output_every and getattr(context, "out_dir", None) is not None:
-            from coupler.output import RunWriter
+            from coupler.output import RunWriter, resume_run_writer
 
-            self.writer = RunWriter(context.out_dir, "membrane")
-            self._write()
+            restart = getattr(context, "restart_step", None)
+            if restart is None:
+                self.writer = RunWriter(context.out_dir, "membrane")
+                self._write()
+            else:
+                self.writer = resume_run_writer(context.out_dir, "membrane", restart)
         return {"membrane.triangles": m.triangles, "membrane.positions": m.positions}
 
     def advance(self, stage, step, inputs):
@@ -199,9 +207,21 @@ class MembraneParticipant(Participant):
                     inertia_ellipsoid(self.membrane.positions, self.membrane.triangles).items()})
         return out
 
-    # restart support for the coupler's checkpoints (bitwise: see Membrane.state_arrays)
-    def state_arrays(self) -> dict:
-        return self.membrane.state_arrays()
+    def checkpoint_state(self):
+        arrays = self.membrane.state_arrays()
+        keys = None if self._diag is None else list(self._diag)
+        if keys is not None:
+            arrays["held_diagnostics"] = np.array([self._diag[k] for k in keys], dtype=np.float64)
+        return arrays, {"held_diagnostics": keys,
+                        "volume0": None if self.volume0 is None else float(self.volume0),
+                        "first_damage": None if self.first_damage is None
+                        else list(self.first_damage)}
 
-    def load_state(self, arrays: dict) -> None:
+    def restore_state(self, arrays, meta):
         self.membrane.load_state(arrays)
+        keys = meta["held_diagnostics"]
+        self._diag = None if keys is None else {
+            k: float(v) for k, v in zip(keys, arrays["held_diagnostics"])}
+        self.volume0 = meta["volume0"]
+        fd = meta["first_damage"]
+        self.first_damage = None if fd is None else (int(fd[0]), *(float(v) for v in fd[1:]))

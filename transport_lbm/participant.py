@@ -12,6 +12,11 @@ flow's (its shape is taken from ``flow.velocity``). The transport writes no inte
 
 Diagnostics: ``c_inside`` (volume-averaged concentration inside the membrane, c-bar),
 ``solute_inside``, ``total_solute``, ``membrane_flux`` (solute moved inwards in the step).
+
+Checkpoints of a coupled run (:mod:`coupler.restart`): the populations with their halos, the
+counters, the last membrane flux and what the next membrane placement starts from (positions,
+inside flags, relaxation times, finite-difference mask: :meth:`TransportSolver.checkpoint_arrays`),
+and the initial total solute of the summary.
 """
 
 from __future__ import annotations
@@ -117,10 +122,14 @@ class TransportParticipant(Participant):
         self.nsteps = context.nsteps
         self.writer = None
         if c.output_every and context.out_dir is not None:
-            from coupler.output import RunWriter
+            from coupler.output import RunWriter, resume_run_writer
 
-            self.writer = RunWriter(context.out_dir, "transport")
-            self._write()
+            if context.restart_step is None:
+                self.writer = RunWriter(context.out_dir, "transport")
+                self._write()
+            else:
+                self.writer = resume_run_writer(context.out_dir, "transport",
+                                                context.restart_step)
         return {}
 
     def _write(self):
@@ -164,9 +173,9 @@ class TransportParticipant(Participant):
         out.update({f"time_{k}_s": v for k, v in self.timings.items()})
         return out
 
-    # restart support (bitwise: TransportSolver.state_arrays)
-    def state_arrays(self) -> dict:
-        return self.solver.state_arrays()
+    def checkpoint_state(self):
+        return self.solver.checkpoint_arrays(), {"total_solute0": self.total0}
 
-    def load_state(self, arrays: dict) -> None:
-        self.solver.load_state(arrays)
+    def restore_state(self, arrays, meta):
+        self.solver.load_checkpoint_arrays(arrays, self.triangles)
+        self.total0 = float(meta["total_solute0"])

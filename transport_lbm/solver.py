@@ -259,7 +259,9 @@ class TransportSolver:
             self._set_membrane(positions, triangles, permeability, velocities)
 
     def _set_membrane(self, positions, triangles, permeability, velocities) -> None:
-        positions = np.asarray(positions, dtype=np.float64)
+        # a copy: the next call compares with these, and the caller may reuse its array
+        # (the coupler's receive buffer)
+        positions = np.array(positions, dtype=np.float64)
         triangles = np.asarray(triangles, dtype=np.int64)
         perm = np.broadcast_to(np.asarray(permeability, dtype=np.float64), (triangles.shape[0],))
         if np.any(perm < 0) or not np.all(np.isfinite(perm)):
@@ -422,3 +424,47 @@ class TransportSolver:
                 raise CaseError(f"state.g{p}: expected shape {self.shape}, got {a.shape}")
             self._src[p][1:-1, 1:-1, 1:-1] = a
         self.step_count = int(arrays["step"])
+
+    def checkpoint_arrays(self) -> dict:
+        """Every array a bitwise restart of a run whose membrane moves each step needs
+        (copies): the populations with their halos (``g0`` .. ``g6``), the step and
+        velocity-check counters, the last membrane flux and, once a membrane is placed,
+        what the next :meth:`set_membrane` starts from: the positions of the last one,
+        the inside flags, the relaxation times and the finite-difference mask (all
+        updated incrementally from one placement to the next)."""
+        arrays = {f"g{p}": self._src[p].copy() for p in range(7)}
+        arrays["counters"] = np.array([self.step_count, self._velocity_calls], dtype=np.int64)
+        arrays["last_inflow"] = np.array(self._last_inflow, dtype=np.float64)
+        if self.positions is not None:
+            arrays.update(positions=self.positions.copy(), flags=self.flags.copy(),
+                          tau=self.tau.copy(), fd_mask=self._fd_mask.copy())
+        return arrays
+
+    def load_checkpoint_arrays(self, arrays: dict, triangles=None) -> None:
+        """Restore :meth:`checkpoint_arrays` output (same set-up; ``triangles``: the
+        membrane's, when one was placed).
+
+        The cut links of the saved positions are recomputed (bitwise those of the last
+        placement: the next :meth:`set_membrane` resets their finite-difference mask
+        entries); the link coefficients are not restored, so call :meth:`set_membrane`
+        before the next step, as a coupled step does.
+        """
+        for p in range(7):
+            a = np.asarray(arrays[f"g{p}"])
+            if a.shape != self._src[p].shape:
+                raise CaseError(f"state.g{p}: expected shape {self._src[p].shape}, got {a.shape}")
+            self._src[p][...] = a
+        self.step_count, self._velocity_calls = (int(v) for v in arrays["counters"])
+        self._last_inflow = float(arrays["last_inflow"])
+        if "positions" in arrays:
+            if triangles is None:
+                raise ValueError("load_checkpoint_arrays: the state has a membrane; give its "
+                                 "triangles")
+            self.positions = np.array(arrays["positions"], dtype=np.float64)
+            self.triangles = np.asarray(triangles, dtype=np.int64)
+            self.flags = np.array(arrays["flags"], dtype=np.bool_)
+            self.cuts = mesh_lattice_geometry(self.positions, self.triangles, self.shape)[1]
+            self.tau[...] = arrays["tau"]
+            self._fd_mask[...] = arrays["fd_mask"]
+            if not hasattr(self, "_changed"):
+                self._changed = np.zeros(self.shape, dtype=np.bool_)

@@ -84,7 +84,8 @@ class ThreadLink(Link):
 
 def run_inprocess(participants, nsteps, scheme="serial", *, threads=None, out_dir=None,
                   recorders=None, on_step=None, grace_s: float = 5.0,
-                  timeout_s: float | None = None) -> list:
+                  timeout_s: float | None = None, checkpoint_every: int = 0,
+                  restart: bool = False) -> list:
     """Run participants coupled in this process.
 
     Parameters
@@ -104,6 +105,10 @@ def run_inprocess(participants, nsteps, scheme="serial", *, threads=None, out_di
         After a failure, how long to wait for the other participants to stop.
     timeout_s : float, optional
         Watchdog: stop every participant after this many seconds.
+    checkpoint_every : int
+        Checkpoint every participant each this many steps into ``out_dir``; 0: never.
+    restart : bool
+        Continue from the checkpoints in ``out_dir`` (:mod:`coupler.restart`).
 
     Returns
     -------
@@ -128,7 +133,8 @@ def run_inprocess(participants, nsteps, scheme="serial", *, threads=None, out_di
             results[p.role] = run_participant(
                 p, ThreadLink(hub, p.role), nsteps, scheme, threads=threads.get(p.role, 1),
                 out_dir=out_dir, recorder=recorders.get(p.role),
-                on_step=on_step if first else None)
+                on_step=on_step if first else None, checkpoint_every=checkpoint_every,
+                restart=restart)
         except BaseException as exc:
             hub.fail(p.role, exc)
 
