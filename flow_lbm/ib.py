@@ -87,6 +87,7 @@ __all__ = [
     "DeltaKernel",
     "kernel_names",
     "phi",
+    "sheet_magic",
     "interpolate",
     "spread",
     "Support",
@@ -129,6 +130,54 @@ KERNELS: dict[str, DeltaKernel] = {
     "roma3": DeltaKernel("roma3", 2, 3, True, "Roma, Peskin & Berger 1999, JCP 153, 509"),
     "linear2": DeltaKernel("linear2", 3, 2, True, "trilinear hat function"),
 }
+
+
+def sheet_magic(name: str, samples: int = 64) -> float:
+    """TRT magic parameter that makes a force sheet move at its sharp-interface velocity.
+
+    A planar sheet at ``z0`` carrying a tangential force ``f`` per area, spread with the
+    kernel, drives the steady shear flow ``nu u'' = -f delta(z - z0)``. Two first-order
+    errors meet at the sheet:
+
+    * the delta kernel: with the standard second-order discretisation
+      ``nu (u_{k+1} - 2 u_k + u_{k-1}) = -F_k`` (the finite-difference IB method), the
+      interpolated velocity ``sum_k w_k u_k`` falls short of the sharp sheet's ``u(z0)`` by
+      ``(f / nu) (1/2) sum_jk w_j w_k |j - k|`` (the exact discrete Green's function
+      ``-|d|/2`` of the 1D Laplacian, unbounded limit);
+    * the TRT collision: its steady state for this flow is the finite-difference solution plus
+      a local term, ``u = u_FD + (2/3)(Lambda - 3/8) F / nu`` (measured to round-off for D3Q19
+      with Guo forcing, every tau and Lambda, in tests/validation/test_ib_force_sheet.py; BGK is
+      TRT with ``Lambda = (tau - 1/2)^2``), which adds ``(2/3)(Lambda - 3/8)(f/nu) sum w_k^2``
+      to the interpolated velocity.
+
+    They cancel at ``Lambda* = 3/8 + (3/4) sum_jk w_j w_k |j - k| / sum_k w_k^2``; the value
+    depends a little on the sheet's position between nodes, and the mean over ``samples``
+    positions is returned: 1.90 for ``peskin4`` and ``cosine4`` (1.875-1.918 over positions),
+    1.17 for ``roma3``, 0.80 for ``linear2`` (0.375-1.125: the trilinear kernel is not
+    translation invariant enough for one value to serve). With the wall-exact ``Lambda = 3/16``
+    a peskin4 sheet moves ``(2/3)(1.90 - 3/16)(3/8) f/nu = 0.43 f/nu`` too slowly; on a capsule
+    of radius a this under-estimates the membrane's restoring velocity by O(1/a), which shows
+    as excess deformation (docs/validation/capsule_shear.md).
+
+    Parameters
+    ----------
+    name : str
+        Kernel name in :data:`KERNELS`.
+    samples : int
+        Sheet positions (equally spaced in one lattice spacing) averaged over.
+
+    Returns
+    -------
+    float
+    """
+    k = _kernel(name)
+    j = np.arange(-k.width, k.width + 2, dtype=float)
+    values = []
+    for off in np.arange(samples) / samples:
+        w = phi(name, j - off)
+        values.append(3.0 / 8.0 + 0.75 * float(w @ np.abs(j[:, None] - j[None, :]) @ w)
+                      / float(w @ w))
+    return float(np.mean(values))
 
 
 def kernel_names() -> tuple[str, ...]:

@@ -89,8 +89,15 @@ class FlowSection:
         Relaxation time of the outer fluid (> 0.505); ``nu = (tau - 1/2)/3``.
     collision : str
         ``"trt"`` (default) or ``"bgk"``.
-    magic : float
-        TRT magic parameter.
+    magic : float, optional
+        TRT magic parameter Lambda (> 0). Default (absent): :attr:`resolved_magic`, which
+        depends on the scene: the wall-exact 3/16 in the cross-slot (bounce-back walls), and
+        in the wall-free shear and periodic scenes the value of the delta kernel at which a
+        membrane moves at its sharp-interface velocity (:func:`flow_lbm.ib.sheet_magic`: 1.90
+        for peskin4), which removes most of the first-order IB error of a cell's deformation
+        (docs/validation/capsule_shear.md: +7.8 % -> +3.5 % in D at a = 8). In the cross-slot
+        that value would cost the walls their accuracy (duct L2 error 2e-4 -> 1.4e-2 at 32
+        across), so it is a choice the case makes (``magic = 1.9``), not the default.
     kernel : str
         Immersed-boundary delta kernel (:data:`flow_lbm.ib.KERNELS`, default ``"peskin4"``).
     viscosity_ratio : float
@@ -123,7 +130,7 @@ class FlowSection:
     body_force: tuple[float, ...] = (0.0, 0.0, 0.0)
     tau: float = 1.0
     collision: str = "trt"
-    magic: float = 3.0 / 16.0
+    magic: Optional[float] = None
     kernel: str = "peskin4"
     viscosity_ratio: float = 1.0
     resolution: int = 16
@@ -146,6 +153,7 @@ class FlowSection:
         require(len(self.body_force) == 3, "body_force", "needs 3 components")
         require(self.tau >= 0.505, "tau", f"must be >= 0.505, got {self.tau}")
         require(self.collision in ("trt", "bgk"), "collision", f"{self.collision!r}: trt or bgk")
+        require(self.magic is None or self.magic > 0, "magic", f"must be > 0, got {self.magic}")
         require(self.kernel in KERNELS, "kernel", f"{self.kernel!r} is not one of {', '.join(KERNELS)}")
         require(self.viscosity_ratio > 0.0, "viscosity_ratio", "must be > 0")
         require(self.resolution >= 4, "resolution", "must be >= 4")
@@ -171,6 +179,17 @@ class FlowSection:
     def nu(self) -> float:
         """Kinematic viscosity of the outer fluid, ``(tau - 1/2)/3``."""
         return (self.tau - 0.5) / 3.0
+
+    @property
+    def resolved_magic(self) -> float:
+        """The TRT magic parameter used: ``magic``, or the scene's default (``magic``)."""
+        if self.magic is not None:
+            return float(self.magic)
+        if self.scene == "crossslot":
+            return 3.0 / 16.0
+        from flow_lbm.ib import sheet_magic
+
+        return sheet_magic(self.kernel)
 
     def crossslot_u_mean(self) -> float:
         """Mean inlet speed of the cross-slot (``u_mean``, or ``re nu / W``)."""
@@ -403,7 +422,7 @@ class FlowParticipant(Participant):
         from flow_lbm.solver import FlowSolver
 
         c = self.cfg
-        common = dict(collision=c.collision, magic=c.magic, force_field=True,
+        common = dict(collision=c.collision, magic=c.resolved_magic, force_field=True,
                       threads=c.threads or threads)
         if c.scene == "shear":
             nz = self.shape[2]
@@ -639,7 +658,7 @@ class FlowParticipant(Participant):
             self.writer.close()
         out = {"steps": self.step_count, "nodes": int(np.prod(self.shape)),
                "fluid_nodes": int(self.fluid.sum()), "tau": self.cfg.tau,
-               "nu": self.cfg.nu}
+               "nu": self.cfg.nu, "magic": self.cfg.resolved_magic}
         if self.cfg.scene == "shear":
             out["shear_rate"] = self.cfg.shear_rate
         if self._cs is not None:

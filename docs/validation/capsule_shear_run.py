@@ -39,6 +39,8 @@ def run(args):
         for ca in args.ca:
             data = lib.capsule_shear_case(radius=a, ca_g=3 * ca, re=args.re, tau=args.tau,
                                           box=tuple(args.box), gamma_t=args.gamma_t)
+            if args.magic is not None:
+                data["flow"]["magic"] = args.magic
             r = lib.run_capsule(data)
             g = r["gamma_t"]
             tag = f"a{a:g}_ca{ca:g}" + (f"_{args.tag}" if args.tag else "")
@@ -53,6 +55,7 @@ def run(args):
             tr, dr = lib.reference_curve(ca)
             ref_end = float(np.interp(g[-1], tr, dr))
             row = {"tag": tag, "radius": a, "ca_e": ca, "ca_g": 3 * ca, "re": args.re,
+                   "magic": r["summary"]["flow.magic"],
                    "tau": args.tau, "box": args.box, "gamma_t": float(g[-1]),
                    "steps": data["case"]["steps"], "shape": data["flow"]["shape"],
                    "nodes": int(data["membrane"]["mesh"]["refinement"]),
@@ -82,7 +85,8 @@ def report(args):
     for row in rows:
         latest[row["tag"]] = row
     rows = sorted(latest.values(), key=lambda r: (r["ca_e"], r["radius"]))
-    keys = ["tag", "radius", "ca_e", "ca_g", "re", "tau", "gamma_t", "steps", "D_late_mean",
+    keys = ["tag", "radius", "ca_e", "ca_g", "re", "tau", "magic", "gamma_t", "steps",
+            "D_late_mean",
             "D_ref_steady", "error_vs_steady", "D_end", "D_ref_at_end", "error_at_end",
             "theta_end_deg", "volume_drift_max", "wall_s"]
     with open(HERE / "capsule_shear.csv", "w") as f:
@@ -99,15 +103,19 @@ def report(args):
             if r["ca_e"] != ca:
                 continue
             d = np.loadtxt(RUNS / f"{r['tag']}.csv", delimiter=",", skiprows=1)
-            ls = {4.0: ":", 6.0: "-.", 8.0: "-"}.get(r["radius"], "-")
+            ls = {4.0: ":", 6.0: "-.", 8.0: "-", 12.0: (0, (5, 1))}.get(r["radius"], "-")
             if r["re"] != 0.1:
-                ls = "--"
-            ax[0].plot(d[:, 0], d[:, 1], ls, color=colors.get(ca, "C3"),
-                       label=f"Ca={ca:g} (Ca_G={3 * ca:g}), a={r['radius']:g}, Re={r['re']:g}")
-            ax[1].plot(d[:, 0], 100 * d[:, 3], ls, color=colors.get(ca, "C3"))
+                ls = (0, (1, 3))
+            old = abs(r["magic"] - 3 / 16) < 1e-12  # the wall-exact Lambda, for comparison
+            color = "0.6" if old else colors.get(ca, "C3")
+            ax[0].plot(d[:, 0], d[:, 1], linestyle=ls, color=color, lw=0.8 if old else 1.5,
+                       label=f"Ca={ca:g} (Ca_G={3 * ca:g}), a={r['radius']:g}, Re={r['re']:g}, "
+                             f"Lambda={r['magic']:.3g}")
+            ax[1].plot(d[:, 0], 100 * d[:, 3], linestyle=ls, color=color)
     ax[0].set_xlabel(r"$\dot\gamma t$")
     ax[0].set_ylabel("Taylor deformation D")
-    ax[0].set_title("LBM-IB-FEM (lines) vs Ramanujan & Pozrikidis 1998 (dashed)")
+    ax[0].set_title("LBM-IB-FEM (lines; grey: Lambda = 3/16) vs Ramanujan & Pozrikidis 1998 "
+                    "(dashed)", fontsize=9)
     ax[0].legend(fontsize=7)
     ax[1].set_xlabel(r"$\dot\gamma t$")
     ax[1].set_ylabel("volume change (%)")
@@ -128,6 +136,8 @@ def main():
     r.add_argument("--box", type=float, nargs=3, default=[8.0, 6.0, 12.0])
     r.add_argument("--gamma-t", type=float, default=6.0)
     r.add_argument("--tag", default="")
+    r.add_argument("--magic", type=float, default=None,
+                   help="TRT Lambda (default: the flow adapter's, sheet_magic of the kernel)")
     sub.add_parser("report")
     args = p.parse_args()
     {"run": run, "report": report}[args.cmd](args)

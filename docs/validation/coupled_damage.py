@@ -4,7 +4,8 @@
 
 Continuum damage (membrane_fem.damage) with Y_D = 0.2, Y_C = 2 (units of G_s), as in
 Grandmaison, Brancherie & Salsac (J. Fluid Mech. 914, A25, 2021), Ca_G = mu gamma_dot a / G_s,
-viscosity ratio 1, Re = 0.1, the capsule_shear scene (tests/validation/test_coupled_capsule_shear.py).
+viscosity ratio 1, Re = 0.1, the capsule_shear scene (tests/validation/test_coupled_capsule_shear.py;
+the flow's default TRT Lambda of that scene, flow_lbm.ib.sheet_magic, is recorded as ``magic``).
 Writes coupled_damage.csv (per Ca: d_max and d_mean at the end, the deformation, where and when
 damage first appeared) and coupled_damage.png (d_max against Ca, and d_max against time).
 """
@@ -63,14 +64,14 @@ def main():
                "first_damage_n": [float(r[f"membrane.first_damage_n{c}"][-1]) for c in "xyz"],
                "n_full_damage_end": float(r["membrane.n_full_damage"][-1]),
                "volume_drift_max": float(np.abs(r["membrane.volume_change"]).max()),
-               "wall_s": r["wall_s"]}
+               "magic": r["summary"]["flow.magic"], "wall_s": r["wall_s"]}
         rows.append(row)
         with open(runs_dir / "runs.jsonl", "a") as f:
             f.write(json.dumps(row) + "\n")
         print(json.dumps(row), flush=True)
     keys = ["radius", "ca_g", "ca_e", "gamma_t", "d_max_end", "d_mean_end",
             "damaged_fraction_end", "D_end", "first_damage_gamma_t", "first_damage_n",
-            "n_full_damage_end", "volume_drift_max", "wall_s"]
+            "n_full_damage_end", "volume_drift_max", "magic", "wall_s"]
     with open(HERE / f"coupled_damage{args.tag}.csv", "w") as f:
         f.write(",".join(keys) + "\n")
         for row in rows:

@@ -15,16 +15,18 @@ Deformation: the Taylor parameter ``D = (L - B)/(L + B)`` of the ellipsoid with 
 second moments of volume as the capsule (L, B its axes in the shear plane;
 :func:`membrane_fem.participant.inertia_ellipsoid`), against ``gamma_dot t``.
 
+Flow: TRT with the shear scene's default Lambda, ``flow_lbm.ib.sheet_magic("peskin4")`` = 1.90
+(the value at which a force sheet moves at its sharp-interface velocity; with the wall-exact
+3/16 the IB error of the membrane's velocity shows as +6 to +9 % in D,
+docs/validation/capsule_shear.md).
+
 Default suite (about 40 s on 2 shared cores): a = 4 lattice units (258 nodes), Ca = 0.05
 (Ca_G = 0.15), to gamma_dot t = 3: the capsule deforms, the volume is kept within 1 %
-(measured 0.12 %), D grows monotonically and lies within 12 % of the boundary-integral curve
-at gamma_dot t = 1, 2, 3 (measured +5.5, +5.0, +5.7 %: docs/validation/capsule_shear.md);
-lambda = 5 deforms less.
-Slow (``pytest -m slow``, about 30 min): a = 8 (1026 nodes) at Ca = 0.05, 0.1, 0.2
+(measured 0.13 %), D grows monotonically and lies within 5 % of the boundary-integral curve
+at gamma_dot t = 1, 2, 3 (measured +2.0, -0.1, -0.0 %); lambda = 5 deforms less.
+Slow (``pytest -m slow``, about 15 min): a = 8 (1026 nodes) at Ca = 0.05, 0.1, 0.2
 (Ca_G = 0.15, 0.3, 0.6) to gamma_dot t = 6, the steady D within 5 % of Ramanujan & Pozrikidis
-(measured +7.8, +4.8, +2.3 %: fails at Ca = 0.05), and the error at Ca = 0.05 smaller at a = 8
-than at a = 4 (measured 7.5 vs 7.0 % at gamma_dot t = 4: fails; the error is not a resolution
-error, see the doc).
+(measured +3.5, +3.3, +3.0 %), and the self-convergence of D at Ca = 0.05 from a = 4 to 8.
 """
 
 from __future__ import annotations
@@ -116,8 +118,11 @@ def capsule_shear_case(radius: float = 4.0, ca_g: float = 0.15, re: float = 0.1,
     return d
 
 
-def run_capsule(data: dict, threads: int | None = None) -> dict:
+def run_capsule(data: dict, threads: int | dict | None = None) -> dict:
     """Run a capsule case in process; return the time series and timings.
+
+    ``threads``: numba threads per role (``{role: n}``, or one count for every role; default
+    the case's).
 
     Returns
     -------
@@ -131,6 +136,8 @@ def run_capsule(data: dict, threads: int | None = None) -> dict:
 
     case = case_from_dict(data)
     ps = [create(r, case) for r in case.roles]
+    if isinstance(threads, int):
+        threads = {r: threads for r in case.roles}
     t0 = time.perf_counter()
     res = run_inprocess(ps, case.coupling.steps, case.coupling.scheme,
                         threads=threads or case.threads())
@@ -165,7 +172,7 @@ def test_capsule_deforms_toward_the_reference(small_run):
     D = small_run["membrane.D_taylor"]
     assert D[0] < 0.02 and np.all(np.diff(D) > -2e-3)
     err = relative_errors(small_run, 0.05)
-    assert np.all(np.abs(err) < 0.12), err
+    assert np.all(np.abs(err) < 0.05), err
     theta = np.degrees(small_run["membrane.theta"][-1])
     assert 25 < theta < 40, theta  # the references: about 30 degrees at steady state
 
@@ -177,14 +184,8 @@ def test_capsule_volume_is_kept(small_run):
     assert abs(small_run["membrane.cz"][-1] - small_run["membrane.cz"][0]) < 0.05
 
 
-KNOWN_CA005 = ("open (issue 6): D is +7.8 % above Ramanujan & Pozrikidis at Ca = 0.05 and the "
-               "error does not fall from a = 4 to 8; see docs/validation/capsule_shear.md")
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("ca_e", [pytest.param(0.05, marks=pytest.mark.xfail(strict=True,
-                                                                            reason=KNOWN_CA005)),
-                                  0.1, 0.2])
+@pytest.mark.parametrize("ca_e", [0.05, 0.1, 0.2])
 def test_steady_deformation_at_radius_8(ca_e):
     run = run_capsule(capsule_shear_case(radius=8.0, ca_g=3 * ca_e, gamma_t=6.0))
     steady = run["membrane.D_taylor"][run["gamma_t"] >= 5.0].mean()
@@ -193,13 +194,16 @@ def test_steady_deformation_at_radius_8(ca_e):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=KNOWN_CA005)
-def test_error_decreases_with_resolution():
-    errs = []
+def test_deformation_converges_with_resolution():
+    """D at gamma_dot t = 4, Ca = 0.05, at a = 4, 6, 8: the change from 6 to 8 is less than
+    half the change from 4 to 6 (self-convergence; the remaining difference from the reference
+    is the scene's, docs/validation/capsule_shear.md), and every error is within 5 %."""
+    d = []
     for a in (4.0, 6.0, 8.0):
         run = run_capsule(capsule_shear_case(radius=a, ca_g=0.15, gamma_t=4.0))
-        errs.append(abs(relative_errors(run, 0.05, at=(4.0,))[0]))
-    assert errs[2] < errs[0], errs
+        d.append(float(np.interp(4.0, run["gamma_t"], run["membrane.D_taylor"])))
+        assert abs(relative_errors(run, 0.05, at=(4.0,))[0]) < 0.05, (a, d[-1])
+    assert abs(d[2] - d[1]) < 0.5 * abs(d[1] - d[0]), d
 
 
 def test_viscosity_contrast_reduces_the_deformation(small_run):

@@ -10,8 +10,8 @@ docs/validation/capsule_shear.md, section "Trends in the default suite".
 These are trends, not reference values: each test compares two runs of the same scene that
 differ in one thing, with margins well inside the measured differences and well outside the
 run-to-run resolution (the runs are deterministic; the margins cover changes of the coupled
-scheme that move D by a few percent, e.g. the +5 % offset against the boundary integral at
-this size).
+scheme that move D by a few percent, e.g. the TRT Lambda: the numbers quoted are for the shear
+scene's default, flow_lbm.ib.sheet_magic = 1.90).
 
 Tank-treading frequency: the membrane nodes of the ring in the shear plane (|y - y_c| < 0.5:
 the octahedron mesh has an equator there) are followed around the centroid in the x-z plane;
@@ -22,7 +22,7 @@ gamma_dot. A sphere (and a rigid sphere) would rotate at 1/2; the ring-averaged 
 tank-treading ellipsoid lies below. The window is shorter than a tank-treading period
 (about 16/gamma_dot here), so omega is the ring average of the instantaneous rates, not
 2 pi / period; both runs are measured the same way. Earlier windows give smaller gaps
-(lambda = 5 is still settling: [2, 4] gives 0.400 vs 0.376, [1, 3] 0.413 vs 0.404).
+(lambda = 5 is still settling: [2, 4] gives 0.404 vs 0.376, [1, 3] 0.414 vs 0.400).
 """
 
 from __future__ import annotations
@@ -106,9 +106,9 @@ def neohookean():
 def test_skalak_deforms_less_than_neohookean(neohookean):
     """Skalak (C = 1: strain hardening, nearly area-conserving) against neo-Hookean (strain
     softening) at the same Ca_G: smaller D once the deformation is finite (Barthes-Biesel,
-    Diaz & Dhenin, J. Fluid Mech. 460, 211, 2002). Measured: D 0.2215 vs 0.2416 at
-    gamma_dot t = 1, 0.2374 vs 0.2740 at 2 (-13 %); asserted: at least 5 % smaller at
-    gamma_dot t = 2, the same at small strain (gamma_dot t = 0.2: 0.0895 vs 0.0898, asserted
+    Diaz & Dhenin, J. Fluid Mech. 460, 211, 2002). Measured: D 0.2165 vs 0.2335 at
+    gamma_dot t = 1, 0.2299 vs 0.2608 at 2 (-12 %); asserted: at least 5 % smaller at
+    gamma_dot t = 2, the same at small strain (gamma_dot t = 0.2: 0.0898 vs 0.0901, asserted
     within 5 %: both laws agree to first order in the strain)."""
     sk = run(case(law="skalak", gamma_t=2.0))
     d_nh, d_sk = D_at(neohookean, 2.0), D_at(sk, 2.0)
@@ -121,7 +121,7 @@ def test_skalak_deforms_less_than_neohookean(neohookean):
 def test_membrane_viscosity_slows_the_deformation(neohookean):
     """Membrane viscosity eta = mu_s / (mu a) = 2 (Maxwell branch, t_M = 2 eta steps: branch
     error t_M G_s / mu_s = 2.8 %) slows the initial deformation: D at gamma_dot t = 0.5 is
-    lower (measured 0.136 vs 0.177 to gamma_dot t = 4, docs); asserted: at least 10 % lower,
+    lower (measured 0.131 vs 0.174); asserted: at least 10 % lower,
     and still deforming (D > 0.3 D_neo-Hookean)."""
     data = case(gamma_t=0.5)
     eta = 2.0
@@ -136,7 +136,7 @@ def test_membrane_viscosity_slows_the_deformation(neohookean):
 def test_viscosity_ratio_slows_deformation_and_tank_treading(neohookean):
     """lambda = mu_in / mu_out = 5 against 1 at the same Ca_G: smaller D and slower
     tank-treading (Ramanujan & Pozrikidis 1998; Foessel et al., J. Fluid Mech. 672, 477,
-    2011). Measured: D(4) 0.200 vs 0.278, omega 0.368 vs 0.397 gamma_dot (-7.3 %).
+    2011). Measured: D(4) 0.202 vs 0.263, omega 0.369 vs 0.403 gamma_dot (-8.3 %).
     Asserted: D at gamma_dot t = 4 at least 10 % smaller, omega at least 4 % smaller, both
     rates between 0.3 and 0.5 gamma_dot (a sphere: 0.5)."""
     r5 = run(case(viscosity_ratio=5.0))
