@@ -94,7 +94,7 @@ def report(args):
         for r in rows:
             f.write(",".join("" if r[k] is None else (f"{r[k]:.6g}" if isinstance(r[k], float)
                                                       else str(r[k])) for k in keys) + "\n")
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, ax = plt.subplots(1, 3, figsize=(16, 4.4))
     colors = {0.025: "C4", 0.05: "C0", 0.1: "C1", 0.2: "C2"}
     for ca in sorted({r["ca_e"] for r in rows}):
         tr, dr = lib.reference_curve(ca)
@@ -119,6 +119,19 @@ def report(args):
     ax[0].legend(fontsize=7)
     ax[1].set_xlabel(r"$\dot\gamma t$")
     ax[1].set_ylabel("volume change (%)")
+    # convergence at Ca = 0.05, Re = 0.1: steady D against 1/a for each Lambda
+    for lam in sorted({r["magic"] for r in rows}):
+        sel = sorted((r for r in rows if r["ca_e"] == 0.05 and r["re"] == 0.1
+                      and r["magic"] == lam), key=lambda r: r["radius"])
+        if sel:
+            ax[2].plot([1 / r["radius"] for r in sel], [r["D_late_mean"] for r in sel], "o-",
+                       label=f"Lambda = {lam:.3g}")
+    ax[2].axhline(lib.STEADY_RP[0.05], color="k", ls="--", lw=1, label="R&P 1998")
+    ax[2].axhspan(0.95 * lib.STEADY_RP[0.05], 1.05 * lib.STEADY_RP[0.05], color="0.9")
+    ax[2].set_xlim(left=0)
+    ax[2].set_xlabel("1 / a (lattice units)")
+    ax[2].set_ylabel("steady D, Ca = 0.05")
+    ax[2].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(HERE / "capsule_shear.png", dpi=120)
     print((HERE / "capsule_shear.csv").read_text())

@@ -7,7 +7,7 @@ for gamma_dot t = 0.67; damage d = 0.5 set directly on every triangle (``membran
 k_p = 0.025 -> P = 0.0125; the transport (D3Q7, D = 0.05 inside and out) holds the outside at
 c = 1 (``reservoir``), inside empty at t = 0. The fixed-sphere solution (Crank, sec. 6.3;
 transport_lbm.analytic.sphere_uptake) with L = P a / D = 1 and the radius of the sphere of
-the mesh's volume gives c-bar(t). Tolerance: 3 % of c-bar at D t / a^2 = 0.25, 0.5, 1 (measured: 0.3 %,
+the mesh's volume gives c-bar(t). Tolerance: 3 % of c-bar at D t / a^2 = 0.25, 0.5, 1 (measured: at most 0.6 %,
 docs/validation/coupled_uptake.md).
 The same run without flow (shear_rate 0) is the static control.
 """
