@@ -4,6 +4,7 @@
                                                  # (4098-node cell), in-process and MPMD
     .venv/bin/python bench/coupled.py --quick    # tiny scene, seconds; writes coupled_quick.json
     .venv/bin/python bench/coupled.py --sizes 40 # only the 40-across scene
+    .venv/bin/python bench/coupled.py --transports replay   # only the replay transport
 
 Scene: the cross-slot (``flow_lbm.crossslot``) with ``resolution`` nodes across each arm, arms of
 1.5 l, a Skalak cell of radius 0.4 l at the centre of the -x inlet arm, damage, and the solute
@@ -29,7 +30,21 @@ partners still setting up) is left out:
 
 ``coupling_overhead_fraction = (exchange + geometry + ib) / wall`` per configuration; the
 top-level value is the MPMD one at the largest size run (the issue asks for it at 80 across).
+Each live configuration runs ``--repeat`` times (default 3); every run is kept in ``runs``, and
+the one with the median wall time per step (``median_of_repeats``, with the range of the
+fraction over the repeats) gives the reported figures: on the shared 2-core machine the
+fraction moves by 0.12-0.155 between single runs at 80 across, mostly through the exchange.
 Memory: peak resident set of this process (in-process) or of the largest child (MPMD), MiB.
+
+Replay (``--transports replay``): the same scene is run once in process with every interface
+field recorded (``record_every = 1``, ``replay_steps`` steps: the velocity field is recorded
+each step, 77 MB a step at 80 across), then each participant is run alone on that recording
+(``coupler.launch.replay_case``, ``verify = "raise"``: every write is compared with the
+recorded one; ``bitwise`` also compares the participant's final summary values with the live
+run's, which is what covers the transport, a participant that writes no interface field). Per replayed participant and step,
+after its warm-up snapshot: ``wall_per_step_s``, ``stage_s`` (its own stages) and ``read_s``
+(the loop's exchange: reading the recording and comparing the writes). The recording run's own
+wall per step is reported as ``recorded_live_wall_per_step_s`` (the cost of recording).
 """
 
 from __future__ import annotations
@@ -51,6 +66,9 @@ SIZES = {  # resolution -> (cell radius, octahedron refinement: 4 * 4**r + 2 nod
     40: (8.0, 4),
     80: (16.0, 5),
 }
+
+
+TRANSPORTS = ("inprocess", "mpi", "replay")
 
 
 def scene(resolution: int, steps: int, spinup: int) -> dict:
@@ -173,28 +191,103 @@ def run_one(resolution: int, transport: str, steps: int, spinup: int) -> dict:
     return out
 
 
+def _per_step(timings: dict, warm: dict | None, steps: int) -> tuple[dict, int]:
+    """Loop timings of one participant per step after its warm-up snapshot."""
+    n = steps - (warm["step"] if warm else 0)
+    base = warm["loop"] if warm else {}
+    per = {k: (v - base.get(k, 0.0)) / n for k, v in timings.items()
+           if isinstance(v, float) and k not in ("total", "initialize")}
+    start = warm["since_start_s"] if warm else timings.get("initialize", 0.0)
+    per["wall"] = (timings["total"] - start) / n
+    return per, n
+
+
+def run_replays(resolution: int, steps: int, spinup: int) -> list[dict]:
+    """Record the scene in process, then replay each participant alone on the recording
+    (module docstring); one result per participant."""
+    from coupler.config import load_case
+    from coupler.launch import replay_case, run_case
+
+    data, shape = scene(resolution, steps, spinup)
+    data["coupling"]["record_every"] = 1
+    out = []
+    with tempfile.TemporaryDirectory(prefix="bench-replay-") as tmp:
+        path = Path(tmp) / "case.toml"
+        path.write_text(_toml(data))
+        case = load_case(path)
+        live = run_case(case, Path(tmp) / "run", transport="inprocess", progress=False,
+                        capture=True)
+        rec = Path(tmp) / "run" / "interface"
+        rec_mib = sum(f.stat().st_size for f in rec.glob("*.h5")) / 2 ** 20
+        live_wall = split(live, steps)["wall_per_step_s"]
+        for role in case.roles:
+            summary = replay_case(case, role, rec, Path(tmp) / f"replay-{role}")
+            per, n = _per_step(summary["timings_s"][role],
+                               (summary.get("timings_warm_s") or {}).get(role), steps)
+            stages = [k for k in per if k not in ("wall", "exchange", "fields")]
+            diffs = summary["replay_max_difference"]
+            # the role's final values (not its timers) as in the live run, and its writes
+            mine = {k: v for k, v in summary.items() if k.startswith(role + ".")
+                    and ".time_" not in k and isinstance(v, (int, float))}
+            same = all(live.get(k) == v for k, v in mine.items())
+            out.append({"resolution": resolution, "transport": "replay", "role": role,
+                        "lattice_shape": list(shape), "steps": steps, "timed_steps": n,
+                        "threads": case.threads()[role],
+                        "wall_per_step_s": per["wall"],
+                        "stage_s": sum(per[k] for k in stages),
+                        "stages_s": {k: per[k] for k in stages},
+                        "read_s": per.get("exchange", 0.0),
+                        "bitwise": same and all(v == 0.0 for v in diffs.values()),
+                        "compared": sorted(diffs) + sorted(mine),
+                        "recording_mib": rec_mib,
+                        "recorded_live_wall_per_step_s": live_wall})
+    return out
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="tiny scene, seconds")
     p.add_argument("--sizes", type=int, nargs="+", default=None, choices=sorted(SIZES))
-    p.add_argument("--transports", nargs="+", default=["inprocess", "mpi"],
-                   choices=["inprocess", "mpi"])
+    p.add_argument("--transports", nargs="+", default=list(TRANSPORTS),
+                   choices=["inprocess", "mpi", "replay"])
+    p.add_argument("--replay-steps", type=int, default=None,
+                   help="steps of the recorded run for the replay transport (default 48)")
     p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--repeat", type=int, default=None,
+                   help="runs of each live configuration (default 3; --quick: 1); the figures "
+                        "reported are those of the run with the median wall time per step")
     args = p.parse_args(argv)
+    repeat = args.repeat or (1 if args.quick else 3)
     sizes = args.sizes or ([12] if args.quick else [40, 80])
     steps = args.steps or (20 if args.quick else 200)
     spinup = 10 if args.quick else 100
     runs = []
     run_one(12, "inprocess", 3, 2)  # warm-up: numba kernels compiled or loaded from the cache
+    replay_steps = args.replay_steps or (12 if args.quick else 48)
     for n in sizes:
         for tr in args.transports:
-            r = run_one(n, tr, steps, spinup)
-            runs.append(r)
-            print(json.dumps({k: (round(v, 5) if isinstance(v, float) else v)
-                              for k, v in r.items()}), flush=True)
-    main_run = max((r for r in runs), key=lambda r: (r["resolution"], r["transport"] == "mpi"))
+            if tr == "replay":
+                new = run_replays(n, replay_steps, spinup)
+            else:
+                # the shared machine's noise is mostly in the wall time (the exchange is what
+                # the stages leave of it): keep every repeat, report the median one
+                reps = [run_one(n, tr, steps, spinup) for _ in range(repeat)]
+                order = sorted(range(repeat), key=lambda i: reps[i]["wall_per_step_s"])
+                for rank, i in enumerate(order):
+                    reps[i]["repeat"] = i
+                    reps[i]["median_of_repeats"] = rank == repeat // 2
+                reps[order[repeat // 2]]["fraction_range_of_repeats"] = [
+                    min(r["coupling_overhead_fraction"] for r in reps),
+                    max(r["coupling_overhead_fraction"] for r in reps)]
+                new = reps
+            runs.extend(new)
+            for r in new:
+                print(json.dumps({k: (round(v, 5) if isinstance(v, float) else v)
+                                  for k, v in r.items()}), flush=True)
+    live = [r for r in runs if r["transport"] != "replay" and r.get("median_of_repeats", True)]
+    main_run = max(live or runs, key=lambda r: (r["resolution"], r["transport"] == "mpi"))
     result = {
-        "coupling_overhead_fraction": main_run["coupling_overhead_fraction"],
+        "coupling_overhead_fraction": main_run.get("coupling_overhead_fraction"),
         "coupling_overhead_fraction_at": {"resolution": main_run["resolution"],
                                           "transport": main_run["transport"]},
         "definition": "(exchange + geometry + ib) / wall per coupled step; exchange = wall - "
@@ -204,7 +297,9 @@ def main(argv=None):
         "cpu_count": os.cpu_count(),
         "runs": runs,
     }
-    out = ROOT / "bench" / "results" / ("coupled_quick.json" if args.quick else "coupled.json")
+    name = ("coupled_quick" if args.quick else "coupled" if set(args.transports) == set(TRANSPORTS)
+            else "coupled_" + "_".join(args.transports))  # a partial run keeps coupled.json
+    out = ROOT / "bench" / "results" / f"{name}.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out}")
