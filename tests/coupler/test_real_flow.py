@@ -81,6 +81,20 @@ def test_section_errors_name_the_key():
         FlowParticipant({"scene": "shear", "shape": [8, 8, 101], "shear_rate": 0.01})
     with pytest.raises(CaseError, match="flow.nonsense"):
         FlowParticipant({"nonsense": 1})
+    with pytest.raises(CaseError, match="flow.magic: must be > 0"):
+        FlowParticipant({"scene": "shear", "magic": 0.0})
+
+
+def test_default_magic_follows_the_scene():
+    """Wall-free scenes: the sheet-consistent Lambda of the kernel (a membrane moves at its
+    sharp-interface velocity); the cross-slot: the wall-exact 3/16; a given value wins."""
+    from flow_lbm.ib import sheet_magic
+
+    assert FlowParticipant({"scene": "shear"}).cfg.resolved_magic == sheet_magic("peskin4")
+    assert FlowParticipant({"scene": "periodic", "kernel": "roma3"}).cfg.resolved_magic == \
+        sheet_magic("roma3")
+    assert FlowParticipant({"scene": "crossslot", "re": 10.0}).cfg.resolved_magic == 3 / 16
+    assert FlowParticipant({"scene": "shear", "magic": 0.25}).cfg.resolved_magic == 0.25
 
 
 def test_coupled_step_spreads_and_interpolates():
