@@ -4,7 +4,6 @@ import json
 import time
 from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
 
@@ -12,6 +11,7 @@ from coupler.config import load_case
 from coupler.launch import mpiexec, run_case
 from coupler.output import read_diagnostics
 from coupler.participant import ParticipantFailed
+from tests.coupler.h5files import h5_datasets
 
 pytestmark = [pytest.mark.mpi, pytest.mark.timeout(120)]
 
@@ -19,15 +19,6 @@ try:
     mpiexec()
 except Exception:  # pragma: no cover - the environment ships the mpich wheel
     pytestmark.append(pytest.mark.skip(reason="no mpiexec next to sys.executable"))
-
-
-def interface(folder: Path) -> dict:
-    out = {}
-    for p in sorted(folder.glob("*.h5")):
-        with h5py.File(p) as f:
-            f.visititems(lambda k, v: out.__setitem__(f"{p.stem}/{k}", v[...])
-                         if isinstance(v, h5py.Dataset) else None)
-    return out
 
 
 @pytest.mark.parametrize("scheme, transfer, shape, slow", [
@@ -57,7 +48,8 @@ def test_mpi_run_is_identical_to_inprocess(toy_case, tmp_path, scheme, transfer,
     assert a.keys() == b.keys() and len(a["step"]) == 10
     for key in a:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
-    ia, ib = interface(tmp_path / "inproc" / "interface"), interface(tmp_path / "mpi" / "interface")
+    ia = h5_datasets(tmp_path / "inproc" / "interface")
+    ib = h5_datasets(tmp_path / "mpi" / "interface")
     assert ia.keys() == ib.keys() and "flow/data/flow.velocity" in ia
     for key in ia:
         np.testing.assert_array_equal(ia[key], ib[key], err_msg=key)

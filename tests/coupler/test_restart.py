@@ -20,18 +20,9 @@ from coupler.launch import mpiexec, run_case
 from coupler.output import read_diagnostics
 from coupler.participant import Participant, ParticipantFailed, Result
 from coupler.restart import save_coupled
+from tests.coupler.h5files import h5_datasets
 
 ROLES = ("flow", "membrane", "transport")
-
-
-def h5_tree(folder: Path) -> dict:
-    """Every dataset of every ``*.h5`` file in ``folder``."""
-    out = {}
-    for p in sorted(folder.glob("*.h5")):
-        with h5py.File(p) as f:
-            f.visititems(lambda k, v: out.__setitem__(f"{p.name}/{k}", v[...])
-                         if isinstance(v, h5py.Dataset) else None)
-    return out
 
 
 def assert_same_run(full: dict, restarted: dict, a: Path, b: Path, folders=("",)):
@@ -45,7 +36,7 @@ def assert_same_run(full: dict, restarted: dict, a: Path, b: Path, folders=("",)
     for k in da:
         np.testing.assert_array_equal(da[k], db[k], err_msg=k)
     for sub in folders:
-        ta, tb = h5_tree(a / sub), h5_tree(b / sub)
+        ta, tb = h5_datasets(a / sub), h5_datasets(b / sub)
         assert ta.keys() == tb.keys(), sub
         for k in ta:
             np.testing.assert_array_equal(ta[k], tb[k], err_msg=k)
