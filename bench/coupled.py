@@ -126,29 +126,37 @@ def _toml(data: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _per_step(timings: dict, warm: dict | None, steps: int) -> tuple[dict, int]:
+    """Loop timings of one participant per step after its warm-up snapshot."""
+    n = steps - (warm["step"] if warm else 0)
+    base = warm["loop"] if warm else {}
+    per = {k: (v - base.get(k, 0.0)) / n for k, v in timings.items()
+           if isinstance(v, float) and k not in ("total", "initialize")}
+    start = warm["since_start_s"] if warm else timings.get("initialize", 0.0)
+    per["wall"] = (timings["total"] - start) / n
+    return per, n
+
+
 def split(summary: dict, steps: int) -> dict:
     """Steady per-step split of one run's summary (module docstring): the costs of the steps
     after the participants' warm-up snapshot (``timings_warm_s``, a quarter of the run), so
     start-up costs (first calls, first touch of memory) are left out."""
     t, w = summary["timings_s"], summary.get("timings_warm_s") or {}
     warm = all(w.get(r) for r in t)
+    per = {r: _per_step(t[r], w[r] if warm else None, steps)[0] for r in t}
     n = steps - (w["flow"]["step"] if warm else 0)
-
-    def loop(role, key):
-        return (t[role][key] - (w[role]["loop"][key] if warm else 0.0)) / n
 
     def own(role, key):  # the participant's own timer, reported as <role>.time_<key>_s
         base = w[role]["participant"].get(key, 0.0) if warm else 0.0
         return (summary.get(f"{role}.time_{key}_s", 0.0) - base) / n
 
-    start = w["flow"]["since_start_s"] if warm else t["flow"]["initialize"]
-    wall = (t["flow"]["total"] - start) / n
+    wall = per["flow"]["wall"]
     flow_vel = own("flow", "velocity")  # the membrane box's velocity after the step
     ib = own("flow", "support") + own("flow", "spread") + own("flow", "interpolate") + flow_vel
     geometry = own("flow", "geometry") + own("transport", "geometry")
-    membrane = loop("membrane", "forces") + loop("membrane", "move")
+    membrane = per["membrane"]["forces"] + per["membrane"]["move"]
     slot = own("flow", "slot")  # inside the flow stage, but a wait for the reader
-    flow_stage = loop("flow", "step") - slot
+    flow_stage = per["flow"]["step"] - slot
     exchange = max(0.0, wall - membrane - flow_stage)
     out = {
         "wall_per_step_s": wall,
@@ -189,17 +197,6 @@ def run_one(resolution: int, transport: str, steps: int, spinup: int) -> dict:
            "launch_wall_s": wall, "peak_rss_mib": rss}
     out.update(split(summary, steps))
     return out
-
-
-def _per_step(timings: dict, warm: dict | None, steps: int) -> tuple[dict, int]:
-    """Loop timings of one participant per step after its warm-up snapshot."""
-    n = steps - (warm["step"] if warm else 0)
-    base = warm["loop"] if warm else {}
-    per = {k: (v - base.get(k, 0.0)) / n for k, v in timings.items()
-           if isinstance(v, float) and k not in ("total", "initialize")}
-    start = warm["since_start_s"] if warm else timings.get("initialize", 0.0)
-    per["wall"] = (timings["total"] - start) / n
-    return per, n
 
 
 def run_replays(resolution: int, steps: int, spinup: int) -> list[dict]:
