@@ -31,6 +31,7 @@ from coupler.caseio import build, load_toml, require
 from coupler.errors import CaseError  # noqa: F401 - re-exported: what every refusal raises
 
 from flow_lbm import units as _units
+from flow_lbm.collision import WALL_MAGIC
 
 __all__ = [
     "Collision",
@@ -117,7 +118,7 @@ class FlowConfig:
     tau: float | None = None
     viscosity: float | None = None
     collision: Collision = Collision.TRT
-    magic: float = 3.0 / 16.0
+    magic: float = WALL_MAGIC
     precision: Precision = Precision.FLOAT64
     threads: int | None = None
 

@@ -185,9 +185,11 @@ class FlowSection:
         """The TRT magic parameter used: ``magic``, or the scene's default (``magic``)."""
         if self.magic is not None:
             return float(self.magic)
-        if self.scene == "crossslot":
-            return 3.0 / 16.0
+        from flow_lbm.collision import WALL_MAGIC
         from flow_lbm.ib import sheet_magic
+
+        if self.scene == "crossslot":
+            return WALL_MAGIC
 
         return sheet_magic(self.kernel)
 

@@ -15,7 +15,7 @@ import numpy as np
 from coupler._numba_env import numba_threads
 
 from .boundaries import padded_flat, plane_nodes, prepare_links, prepare_planes
-from .collision import get_collision
+from .collision import WALL_MAGIC, get_collision
 from .geometry import BoundaryLinks
 from .kernels import (bouzidi_fill, bouzidi_fill_par, bulk_kernel, copy_entries, ghost_fill, ghost_fold,
                       nee_fill, nee_fill_par)
@@ -58,7 +58,7 @@ class FlowSolver:
     SMALL = 65536
     PARALLEL_FILL = 20000
 
-    def __init__(self, shape, tau, collision="bgk", magic=3 / 16, dtype=np.float64, solid=None,
+    def __init__(self, shape, tau, collision="bgk", magic=WALL_MAGIC, dtype=np.float64, solid=None,
                  boundary_links=None, periodic=(True, True, True), inlets=(), outlets=(),
                  body_force=(0.0, 0.0, 0.0), force_field=False, tau_field=None, threads=None):
         self._set_parameters(shape, tau, collision, magic, dtype, solid, periodic, threads)

@@ -40,7 +40,7 @@ import numpy as np
 from coupler._numba_env import numba_threads
 
 from .boundaries import padded_flat, prepare_links, prepare_planes
-from .collision import equilibrium, get_collision
+from .collision import WALL_MAGIC, equilibrium, get_collision
 from .geometry import BoundaryLinks
 from .kernels import bouzidi_fill, bouzidi_fill_par, nee_fill, nee_fill_par
 from .lattice import D3Q19
@@ -90,7 +90,7 @@ class SparseFlowSolver(FlowSolver):
 
     storage = "sparse"
 
-    def __init__(self, shape, tau, collision="bgk", magic=3 / 16, dtype=np.float64, solid=None,
+    def __init__(self, shape, tau, collision="bgk", magic=WALL_MAGIC, dtype=np.float64, solid=None,
                  boundary_links=None, periodic=(True, True, True), inlets=(), outlets=(),
                  body_force=(0.0, 0.0, 0.0), force_field=False, tau_field=None, threads=None):
         self._set_parameters(shape, tau, collision, magic, dtype, solid, periodic, threads)

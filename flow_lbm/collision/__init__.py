@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from .base import CollisionModel, equilibrium, guo_source
 from .bgk import BGK
-from .trt import TRT, trt_tau_minus
+from .trt import TRT, WALL_MAGIC, trt_tau_minus
 
 COLLISIONS: dict[str, CollisionModel] = {}
 
@@ -38,4 +38,4 @@ register(BGK())
 register(TRT())
 
 __all__ = ["COLLISIONS", "register", "get_collision", "CollisionModel", "BGK", "TRT",
-           "equilibrium", "guo_source", "trt_tau_minus"]
+           "equilibrium", "guo_source", "trt_tau_minus", "WALL_MAGIC"]

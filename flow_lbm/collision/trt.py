@@ -17,6 +17,10 @@ from ..lattice import D3Q19
 from .base import CollisionModel, equilibrium, guo_source
 
 
+WALL_MAGIC = 3.0 / 16.0
+"""Lambda = 3/16: half-way bounce-back walls exactly half way (the solvers' default)."""
+
+
 def trt_tau_minus(tau, magic):
     """tau- = 1/2 + Lambda/(tau - 1/2)."""
     return 0.5 + magic / (np.asarray(tau, dtype=float) - 0.5)
