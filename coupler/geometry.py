@@ -33,7 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-__all__ = ["CutLinks", "inside_flags", "cut_links", "mesh_lattice_geometry", "PERTURBATION"]
+__all__ = ["CutLinks", "inside_flags", "inside_flags_box", "mesh_box", "cut_links",
+           "mesh_lattice_geometry", "PERTURBATION"]
 
 #: Offsets added to node coordinates before the parity tests (see the module docstring).
 PERTURBATION = np.array([1.3291e-7, 2.7183e-7, 0.7071e-7])
@@ -331,6 +332,112 @@ def inside_flags(positions: np.ndarray, triangles: np.ndarray, shape) -> np.ndar
     pos, tri, shp = _prepare(positions, triangles, shape)
     lo1, lo2, n1, n2, start, s, _ = _cast(pos, tri, 2, shp, PERTURBATION)
     return _flags_from_z(shp, PERTURBATION, lo1, lo2, n1, n2, start, s)
+
+
+@njit(cache=True)
+def _flags_in_box(eps, lo1, lo2, n1, n2, start, s, b0, e0, b1, e1, b2, e2, flags):
+    """Inside flags of the nodes of the box ``[b0, e0) x [b1, e1) x [b2, e2)`` into ``flags``
+    (nothing outside the box is touched), by the parity rule of :func:`_flags_from_z`: the
+    same crossings, counted in the same order, so each flag equals the full computation's."""
+    for i in range(b0, e0):
+        a = i - lo1
+        for j in range(b1, e1):
+            c = j - lo2
+            u = 0
+            u1 = 0
+            if 0 <= a < n1 and 0 <= c < n2:
+                q = a * n2 + c
+                u = start[q]
+                u1 = start[q + 1]
+            inside = False
+            for k in range(b2, e2):
+                zk = k + eps[2]
+                while u < u1 and s[u] < zk:
+                    inside = not inside
+                    u += 1
+                flags[i, j, k] = inside
+
+
+def mesh_box(positions: np.ndarray, shape) -> tuple:
+    """Smallest index box holding every node a closed mesh can have inside.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (N, 3)
+        Mesh node positions in lattice coordinates.
+    shape : tuple of int
+        Lattice shape.
+
+    Returns
+    -------
+    tuple
+        ``((lo0, hi0), (lo1, hi1), (lo2, hi2))``, half-open, ``lo = floor(min x)``,
+        ``hi = floor(max x) + 1``, clipped to the lattice (empty when the mesh lies outside).
+        A node outside it lies outside the mesh's bounding box (the parity offsets
+        :data:`PERTURBATION` are far below one lattice spacing), so its flag is False.
+    """
+    lo, hi = _floor_extent(np.ascontiguousarray(positions, dtype=np.float64))
+    out = []
+    for a in range(3):
+        l, h = max(int(lo[a]), 0), min(int(hi[a]) + 1, int(shape[a]))
+        out.append((l, max(h, l)))
+    return tuple(out)
+
+
+@njit(cache=True)
+def _floor_extent(positions):
+    """``floor`` of the smallest and largest coordinate along each axis, in one pass."""
+    lo = np.empty(3, dtype=np.int64)
+    hi = np.empty(3, dtype=np.int64)
+    for a in range(3):
+        mn = positions[0, a]
+        mx = positions[0, a]
+        for p in range(1, positions.shape[0]):
+            v = positions[p, a]
+            mn = min(mn, v)
+            mx = max(mx, v)
+        lo[a] = int(np.floor(mn))
+        hi[a] = int(np.floor(mx))
+    return lo, hi
+
+
+def inside_flags_box(positions: np.ndarray, triangles: np.ndarray, shape, flags: np.ndarray,
+                     box=None) -> tuple:
+    """Inside flags of the nodes of a box only, written into an existing flag array.
+
+    The flags inside ``box`` equal those of :func:`inside_flags` bit for bit (the same
+    crossings and parity rule); nothing outside ``box`` is read or written, so the cost is
+    that of the box, not of the lattice. With ``box`` at least :func:`mesh_box` (the
+    default), every node outside it is outside the (closed) mesh: a caller that clears the
+    previous box keeps the whole array equal to :func:`inside_flags`.
+
+    Parameters
+    ----------
+    positions, triangles, shape
+        As in :func:`inside_flags`.
+    flags : ndarray of bool, shape ``shape``
+        Updated in place on ``box``.
+    box : tuple, optional
+        ``((lo0, hi0), (lo1, hi1), (lo2, hi2))``, half-open, inside the lattice; default
+        :func:`mesh_box` of ``positions``.
+
+    Returns
+    -------
+    tuple
+        The box written.
+    """
+    pos, tri, shp = _prepare(positions, triangles, shape)
+    if flags.shape != tuple(shp) or flags.dtype != np.bool_:
+        raise ValueError(f"flags must be a bool array of shape {tuple(shp)}, got "
+                         f"{flags.dtype} {flags.shape}")
+    if box is None:
+        box = mesh_box(pos, shp)
+    (b0, e0), (b1, e1), (b2, e2) = box
+    if not all(0 <= lo <= hi <= n for (lo, hi), n in zip(box, shp)):
+        raise ValueError(f"box {box} is not inside the lattice {tuple(shp)}")
+    lo1, lo2, n1, n2, start, s, _ = _cast(pos, tri, 2, shp, PERTURBATION)
+    _flags_in_box(PERTURBATION, lo1, lo2, n1, n2, start, s, b0, e0, b1, e1, b2, e2, flags)
+    return box
 
 
 def mesh_lattice_geometry(positions: np.ndarray, triangles: np.ndarray, shape):

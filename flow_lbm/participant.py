@@ -4,8 +4,10 @@ One stage, ``step`` (coupler.contract): with the membrane of the previous step (
 ``X^n``, forces ``F^n`` on the fluid)
 
 1. viscosity contrast (``viscosity_ratio != 1`` only): inside flags of ``X^n``
-   (:func:`coupler.geometry.inside_flags`) -> relaxation time per node
-   ``tau = 1/2 + lambda (tau_out - 1/2)`` inside, ``tau_out`` outside;
+   (:func:`coupler.geometry.inside_flags_box`) -> relaxation time per node
+   ``tau = 1/2 + lambda (tau_out - 1/2)`` inside, ``tau_out`` outside, updated on the box
+   around the membrane only (the previous box reset, the current one computed: no
+   full-lattice pass per step; equal bit for bit to the full computation, tested);
 2. support of ``X^n`` (:class:`flow_lbm.ib.Support`: nodes and delta weights, computed once
    per step, with the fluid mask when the scene has solid nodes) and spreading
    ``f(x) = sum_p F_p delta_h(x - X_p)`` into the solver's force field (Guo forcing);
@@ -371,6 +373,27 @@ def _face_kernel(F2, plane, offset, mode, ub, rhob, ni, nj, nk, fi, fj, fk, gi, 
                 out[c, ni[n], nj[n], nk[n]] = out[c, fi[n], fj[n], fk[n]]
 
 
+@njit(cache=True)
+def _contrast_reset(inside, tau, tau_out, lo0, hi0, lo1, hi1, lo2, hi2):
+    """Outside flags and ``tau = tau_out`` on the box [lo, hi) (the previous membrane box)."""
+    for i in range(lo0, hi0):
+        for j in range(lo1, hi1):
+            for k in range(lo2, hi2):
+                inside[i, j, k] = False
+                tau[i, j, k] = tau_out
+
+
+@njit(cache=True)
+def _contrast_tau(inside, tau, tau_in, tau_out, lo0, hi0, lo1, hi1, lo2, hi2):
+    """Relaxation time per node on the box [lo, hi): ``tau_in = 1/2 + lambda (tau_out - 1/2)``
+    (``nu = c_s^2 (tau - 1/2)``, c_s^2 = 1/3, so ``nu_in = lambda nu_out``) where the node is
+    inside the membrane, ``tau_out`` elsewhere."""
+    for i in range(lo0, hi0):
+        for j in range(lo1, hi1):
+            for k in range(lo2, hi2):
+                tau[i, j, k] = tau_in if inside[i, j, k] else tau_out
+
+
 def support_box(x, width, shape, periodic):
     """Index box ``((lo0, hi0), (lo1, hi1), (lo2, hi2))`` (half-open) covering the delta
     supports of the points ``x`` (N, 3) for a kernel of ``width`` 2, 3 or 4: the support of
@@ -473,6 +496,7 @@ class FlowParticipant(Participant):
         self.x = None
         self.un = None
         self.tau_field = None
+        self.contrast_box = None  # box of the last contrast update (None: whole lattice)
         self.force_box = None
         self.inside = None
         self.step_count = 0
@@ -544,16 +568,34 @@ class FlowParticipant(Participant):
         return support_box(x, KERNELS[self.cfg.kernel].width, self.shape, self.periodic)
 
     def _contrast(self, x):
-        from coupler.geometry import inside_flags
+        """Inside flags and relaxation times of the membrane at ``x``, on its box only.
+
+        Equal bit for bit to the full computation (``inside = inside_flags(x)``, ``tau =
+        where(inside, tau_in, tau_out)`` cast to the solver's precision): every node outside
+        :func:`coupler.geometry.mesh_box` is outside the closed mesh, so only the previous
+        box (reset to outside / ``tau_out``) and the current one (flags and tau computed)
+        can change. The first call, and the first after a restore, reset the whole lattice
+        once (``self.contrast_box`` None)."""
+        from coupler.geometry import inside_flags_box, mesh_box
 
         t0 = time.perf_counter()
-        self.inside = inside_flags(x, self.triangles, self.shape)
+        s = self.solver
         tau_out = self.cfg.tau
         tau_in = 0.5 + self.cfg.viscosity_ratio * (tau_out - 0.5)
-        if self.tau_field is None:
-            self.tau_field = np.full(self.shape, tau_out)
-        np.copyto(self.tau_field, np.where(self.inside, tau_in, tau_out))
-        self.solver.set_tau(self.tau_field)
+        if self.inside is None:
+            self.inside = np.zeros(self.shape, dtype=bool)
+        if s._tau_field is None:
+            s.set_tau(np.full(self.shape, tau_out))
+        self.tau_field = s._tau_field
+        old = self.contrast_box
+        if old is None:
+            old = tuple((0, n) for n in self.shape)
+        box = mesh_box(x, self.shape)
+        _contrast_reset(self.inside, self.tau_field, tau_out, *(v for ab in old for v in ab))
+        inside_flags_box(x, self.triangles, self.shape, self.inside, box)
+        _contrast_tau(self.inside, self.tau_field, tau_in, tau_out,
+                      *(v for ab in box for v in ab))
+        self.contrast_box = box
         self.timings["geometry"] += time.perf_counter() - t0
 
     def _interpolate(self, x):
@@ -688,4 +730,5 @@ class FlowParticipant(Participant):
             slice(int(lo), int(hi)) for lo, hi in box)
         self.step_count = int(meta["step_count"])
         self.max_speed = float(meta["max_speed"])
+        self.contrast_box = None  # the restored tau field is not the one of the last box
         self.mass_target = meta["mass_target"]
