@@ -42,7 +42,8 @@ ROLE_SECTIONS = {"flow": ("flow",), "membrane": ("membrane", "cell"), "transport
 """Top-level tables whose presence starts each participant (aliases in order)."""
 
 OTHER_SECTIONS = ("case", "units", "geometry", "output", "scene", "run", "physics")
-"""Further top-level tables allowed in a case file (read by other parts of the project)."""
+"""Further top-level tables allowed in a case file (read by other parts of the project;
+``[case]`` with ``scene = "crossslot"`` is a case in the study's groups, :mod:`coupler.groups`)."""
 
 
 class TransportKind(str, Enum):
@@ -213,12 +214,26 @@ def case_from_dict(data: dict, path: str = "", steps: int | None = None) -> Coup
     ------
     CaseError
         Naming the key: unknown top-level table, a role given twice (``[membrane]``
-        and ``[cell]``), no participant at all, or an invalid ``[coupling]``.
+        and ``[cell]``), no participant at all, or an invalid ``[coupling]``; for a case
+        given in groups (``[case] scene = "crossslot"``) a refusal of the converter
+        (:func:`coupler.groups.expand_case`).
+
+    Notes
+    -----
+    A ``[case]`` table with ``scene = "crossslot"`` holds the reference study's groups and the
+    resolution; :func:`coupler.groups.expand_case` turns them into the ``[flow]``,
+    ``[membrane]`` and ``[transport]`` tables and ``coupling.steps`` first, and
+    ``extra["case"]`` then holds the groups and every lattice value (``case.resolved.json``).
+    Any other ``[case]`` table is descriptive and unused.
     """
     allowed = {"coupling", *OTHER_SECTIONS, *(s for v in ROLE_SECTIONS.values() for s in v)}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise CaseError(f"{unknown[0]}: unknown table (allowed: {', '.join(sorted(allowed))})")
+    from coupler.groups import expand_case, is_groups_case
+
+    if is_groups_case(data):
+        data = expand_case(data)
     coupling = dict(data.get("coupling") or {})
     if steps is not None:
         coupling["steps"] = steps

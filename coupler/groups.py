@@ -1,0 +1,639 @@
+"""The reference study's cross-slot scene in its own dimensionless groups, and their conversion
+to the lattice values of every participant (docs/paper_scene.md).
+
+A coupled case whose ``[case]`` table has ``scene = "crossslot"`` is given in the groups of the
+reference study (Lu, Yu & Sui, Soft Matter 20, 4057, 2024, section 2.4) and the resolution;
+:func:`expand_case` turns it into the ``[flow]``, ``[membrane]`` and ``[transport]`` tables (lattice
+units) and ``coupling.steps`` before they are validated (:func:`coupler.config.case_from_dict`).
+The lattice has spacing ``dx = 1``, time step ``dt = 1`` and density ``rho = 1``.
+
+Definitions (the study's where it gives them):
+
+* ``Re = 2 rho U l / mu_out = U W / nu_out``, ``U`` the mean speed of each arm, ``W = 2l`` its
+  width (``W = nodes_across`` with the walls half a spacing beyond the last node rows);
+* ``Ca = mu_out U / G_s``; ``lambda_mu = mu_in / mu_out``; ``eta = mu_s / (mu_in a)``;
+  ``a/l``; Skalak ``C`` (``K_s = (1 + 2C) G_s``); ``k_c / (G_s a^2)``; ``mu'_s / mu_s``;
+  ``Y_D``, ``Y_C`` in units of ``G_s`` (as :class:`membrane_fem.config.DamageConfig` takes them);
+* ``k'_p = k_p a / D`` (not defined by the study; chosen because ``P a / D`` is the parameter of
+  the study's uptake series, eq. (25) as corrected, so ``k'_p d`` is the membrane's Biot number,
+  and because a constant ``k'_p`` across the three regimes then means the same solute and
+  membrane, ``k_p`` being a property of both and not of the flow);
+* ``Pe = U a / D`` (not given by the study; with one solute ``D`` is fixed, so ``Pe`` scales with
+  ``U``: the shipped cases use ``Pe = 10, 100, 140`` at ``U0, 10 U0, 14 U0``);
+* start: the cell centre lies ``start * l`` downstream of the inlet plane (the study: "the
+  cross-section S_c, which is 2l away from the inlet S_i1"), ``offset * l`` off the axis along
+  ``+z`` (the study: 0.02 l);
+* time: ``t U / l`` with ``t = 0`` when a membrane node first reaches the plane ``x = -l``.
+
+The lattice time step is fixed by exactly one of ``tau`` (relaxation time of the outer fluid) or
+``mach`` (``u_max / c_s`` of the inlet profile, ``u_max = 2.09626 U``). Refused before anything is
+written (:class:`~coupler.errors.CaseError`, one line naming the key): a relaxation time (outer or
+inner) below :data:`TAU_LIMIT` of the collision model, ``Ma > 0.1``, a mean mesh edge outside
+:data:`EDGE_RANGE` lattice spacings, a membrane beyond the explicit stability estimate
+(:func:`membrane_stability`), a Maxwell time shorter than :data:`MAXWELL_MIN_STEPS` steps or too
+stiff for that estimate, a cell that does not fit the arm or the cross-section.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+from typing import Optional
+
+from coupler.caseio import build, require
+from coupler.errors import CaseError
+
+__all__ = ["CrossSlotGroups", "TAU_LIMIT", "EDGE_RANGE", "MAXWELL_MIN_STEPS", "MAXWELL_ACCURACY",
+           "resolve", "expand_case", "groups_from_sections", "membrane_stability",
+           "faxen_speed_ratio", "mean_edge", "describe", "time_origin", "is_groups_case"]
+
+SCENE = "crossslot"
+TAU_LIMIT = {"trt": 0.505, "bgk": 0.52}
+"""Smallest relaxation time per collision model: TRT the project's accuracy/stability limit
+(:data:`flow_lbm.units.TAU_MIN`); BGK the limit below which the project warns for TRT
+(:data:`flow_lbm.units.TAU_WARN`), since BGK is TRT with ``Lambda = (tau - 1/2)^2`` and its odd
+modes lose their damping as ``tau -> 1/2``."""
+EDGE_RANGE = (0.5, 2.0)
+"""Admissible mean mesh edge in lattice spacings: finer leaves membrane modes the kernel cannot
+see (undamped by the fluid), coarser lets fluid leak between the nodes."""
+MAXWELL_MIN_STEPS = 2.0
+"""Shortest Maxwell time in lattice steps (:mod:`membrane_fem.viscosity`: t_M >= a few dt)."""
+MAXWELL_ACCURACY = 0.1
+"""Largest ``t_M U / l`` without an accuracy warning (the branch's error is O(omega t_M) at the
+deformation rate omega ~ U / l)."""
+_DUCT_FAXEN = 6.0 * 0.562308 / 4.0  # 6 * U l^2 mu / (G l^4): see faxen_speed_ratio
+
+
+def is_groups_case(data: dict) -> bool:
+    """Whether a parsed case file is given in the groups (``[case] scene = "crossslot"``)."""
+    table = data.get("case")
+    return isinstance(table, dict) and table.get("scene") == SCENE
+
+
+@dataclass(frozen=True)
+class CrossSlotGroups:
+    """The ``[case]`` table of the cross-slot scene in the study's groups.
+
+    Attributes
+    ----------
+    scene : str
+        ``"crossslot"`` (marks a case given in groups).
+    description : str
+        Free text.
+    re : float
+        ``Re = 2 rho U l / mu_out`` (> 0).
+    lambda_mu : float
+        ``mu_in / mu_out`` (> 0).
+    pe : float
+        ``Pe = U a / D`` of the solute (> 0).
+    ca : float
+        ``Ca = mu_out U / G_s`` (> 0).
+    eta : float
+        ``mu_s / (mu_in a)`` (>= 0; 0: hyperelastic, no ``[membrane.viscosity]``).
+    a_over_l : float
+        Cell radius over the half width, in (0, 1).
+    C : float
+        Skalak area parameter, ``K_s = (1 + 2C) G_s`` (>= 0).
+    kc : float
+        ``k_c / (G_s a^2)`` (>= 0; 0: no bending).
+    mu_dil_ratio : float
+        ``mu'_s / mu_s`` (>= 0).
+    damage : bool
+        Membrane damage on (``Y_D``, ``Y_C``, ``kp``) or off (the study's reference curves).
+    Y_D, Y_C : float
+        Damage threshold and hardening modulus in units of ``G_s``.
+    kp : float
+        ``k'_p = k_p a / D`` (>= 0).
+    start : float
+        Distance of the cell centre from the inlet plane, in ``l``.
+    offset : float
+        Off-axis distance of the cell centre along ``+z``, in ``l``.
+    t_end : float
+        Run until ``t U / l = t_end`` (t = 0: a membrane node reaches ``x = -l``), > 0.
+    spinup : float
+        Flow-only time before the cell is released, in ``l / U`` (>= 0).
+    nodes_across : int
+        Lattice nodes across ``2l`` (the study: 80; sweeps: 40), >= 4.
+    tau : float, optional
+        Relaxation time of the outer fluid (fixes the time step); give this or ``mach``.
+    mach : float, optional
+        ``u_max / c_s`` of the inlet profile (fixes the time step); give this or ``tau``.
+    arm_length : float
+        Length of each arm beyond the central square, in ``l`` (> 0).
+    refinement : int
+        Octahedron subdivisions of the membrane mesh (``4 * 4**r + 2`` nodes); -1: the one whose
+        mean edge is closest to the lattice spacing.
+    maxwell_time : float
+        Maxwell time of the membrane viscosity in ``l / U`` (>= 0); 0: twice the shortest the
+        membrane stability estimate allows (and at least :data:`MAXWELL_MIN_STEPS` steps).
+    """
+
+    re: float
+    lambda_mu: float
+    pe: float
+    scene: str = SCENE
+    description: str = ""
+    ca: float = 0.2
+    eta: float = 0.0
+    a_over_l: float = 0.4
+    C: float = 1.0
+    kc: float = 0.004
+    mu_dil_ratio: float = 3.0
+    damage: bool = True
+    Y_D: float = 0.02
+    Y_C: float = 2.0
+    kp: float = 0.17
+    start: float = 2.0
+    offset: float = 0.02
+    t_end: float = 2.0
+    spinup: float = 10.0
+    nodes_across: int = 80
+    tau: Optional[float] = None
+    mach: Optional[float] = None
+    arm_length: float = 4.0
+    refinement: int = -1
+    maxwell_time: float = 0.0
+
+    def __post_init__(self):
+        require(self.scene == SCENE, "scene", f"{self.scene!r}: only {SCENE!r} is given in groups")
+        for name in ("re", "lambda_mu", "pe", "ca", "Y_C", "t_end", "arm_length", "start"):
+            require(getattr(self, name) > 0.0, name, f"must be > 0, got {getattr(self, name)}")
+        for name in ("eta", "C", "kc", "mu_dil_ratio", "Y_D", "kp", "spinup", "maxwell_time"):
+            require(getattr(self, name) >= 0.0, name, f"must be >= 0, got {getattr(self, name)}")
+        require(0.0 < self.a_over_l < 1.0, "a_over_l", f"must lie in (0, 1), got {self.a_over_l}")
+        require(abs(self.offset) < 1.0, "offset", f"must lie in (-1, 1), got {self.offset}")
+        require(self.nodes_across >= 4, "nodes_across", f"must be >= 4, got {self.nodes_across}")
+        require((self.tau is None) != (self.mach is None), "tau",
+                "give exactly one of tau (outer relaxation time) and mach (u_max/c_s): it fixes "
+                "the lattice time step")
+        require(self.tau is None or self.tau > 0.5, "tau", f"must be > 0.5, got {self.tau}")
+        require(self.mach is None or self.mach > 0.0, "mach", f"must be > 0, got {self.mach}")
+        require(-1 <= self.refinement <= 7, "refinement",
+                f"must be in -1..7 (-1: automatic), got {self.refinement}")
+
+    @property
+    def time_key(self) -> str:
+        """The key that fixes the lattice time step (``case.tau`` or ``case.mach``)."""
+        return "case.tau" if self.tau is not None else "case.mach"
+
+
+def faxen_speed_ratio(a_over_l: float) -> float:
+    """Speed of a free sphere on the axis of the square duct over the mean speed ``U``.
+
+    Faxen's first law ``u_s = u(0) + (a^2/6) lap u(0)`` with the duct's ``u(0) = 2.09626 U`` and
+    ``lap u = -G / mu = -U / (0.140577 l^2)`` (``U = 0.140577 G l^2 / mu``, the series solution,
+    :func:`flow_lbm.units.duct_body_force`): ``u_s / U = 2.09626 - (a/l)^2 / 0.843462``. Wall
+    hindrance and deformation are neglected (both slow the cell a little more).
+    """
+    from flow_lbm.units import SQUARE_DUCT_PEAK_RATIO
+
+    return SQUARE_DUCT_PEAK_RATIO - a_over_l ** 2 / _DUCT_FAXEN
+
+
+@lru_cache(maxsize=None)
+def _unit_edge(refinement: int) -> float:
+    """Mean edge of the octahedron sphere mesh of radius 1
+    (:func:`membrane_fem.mesh.octahedron_sphere`)."""
+    import numpy as np
+
+    from membrane_fem.mesh import edges_of, octahedron_sphere
+
+    x, t = octahedron_sphere(refinement)
+    e = edges_of(t)
+    return float(np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1).mean())
+
+
+def mean_edge(radius: float, refinement: int) -> float:
+    """Mean edge length of the octahedron sphere mesh of ``radius`` at ``refinement``."""
+    return radius * _unit_edge(refinement)
+
+
+def _auto_refinement(radius: float) -> int:
+    """Refinement whose mean edge is closest (in ratio) to the lattice spacing.
+
+    The mean edge at unit radius is ``c_r / 2^r`` with ``c_r`` from 1.414 (r = 0) to 1.936
+    (r -> oo); ``c_4`` stands for r >= 4 (within 0.2 %), so no mesh above r = 4 is built here.
+    """
+    def approx(r):
+        return radius * (_unit_edge(r) if r <= 4 else _unit_edge(4) * 2.0 ** (4 - r))
+
+    return min(range(8), key=lambda r: abs(math.log(approx(r))))
+
+
+def membrane_stability(*, G_s, C, k_c, mu_in, mu_out, edge, G_1=0.0, K_1=0.0, rho=1.0, dt=1.0):
+    """Explicit-step stability estimate of the membrane in the fluid (docs/paper_scene.md).
+
+    The fastest membrane mode has the wavenumber ``k = pi / h`` of the mesh, ``h = max(edge, dx)``
+    (modes finer than the lattice are not carried by the fluid). Its restoring stiffness per unit
+    area is ``S = max((K_s + G_s + K_1 + G_1) k^2, k_c k^4)``: in-plane longitudinal modes (2-D
+    modulus ``K + G`` of the linearised Skalak law plus the Maxwell branch's ``K_1 = mu'_s / t_M``,
+    ``G_1 = mu_s / t_M``) and bending (Helfrich, zero spontaneous curvature). The membrane moves
+    with the fluid (``x += dt u``); two limits of the fluid's response:
+
+    * viscous (Stokes): a force density ``f e^{ikx}`` on a plane between two fluids moves it at
+      ``f / (2 k (mu_in + mu_out))``, so the mode decays at ``sigma = S / (2 k (mu_in + mu_out))``
+      and explicit Euler needs ``sigma dt <= 2``;
+    * inertial: the mode carries the added mass ``rho / k`` of each side and oscillates at
+      ``omega^2 = S k / (2 rho)``; the explicit step needs ``omega dt <= 2``.
+
+    Returns
+    -------
+    dict
+        ``viscous`` = ``sigma dt / 2`` and ``inertial`` = ``omega dt / 2`` (each must be <= 1),
+        ``k``, ``stiffness`` S, and ``bending_bound`` (whether bending gives S).
+    """
+    h = max(edge, 1.0)
+    k = math.pi / h
+    K_s = (1.0 + 2.0 * C) * G_s
+    s_plane = (K_s + G_s + K_1 + G_1) * k * k
+    s_bend = k_c * k ** 4
+    S = max(s_plane, s_bend)
+    sigma = S / (2.0 * k * (mu_in + mu_out))
+    omega = math.sqrt(S * k / (2.0 * rho))
+    return {"viscous": 0.5 * sigma * dt, "inertial": 0.5 * omega * dt, "k": k, "stiffness": S,
+            "bending_bound": s_bend > s_plane}
+
+
+def _allowed_stiffness(k, mu_in, mu_out, rho=1.0, dt=1.0):
+    """Largest ``S`` with both ratios of :func:`membrane_stability` <= 1."""
+    return min(4.0 * k * (mu_in + mu_out) / dt, 8.0 * rho / (k * dt * dt))
+
+
+def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4") -> dict:
+    """Every lattice value of the scene from the groups (module docstring).
+
+    Parameters
+    ----------
+    g : CrossSlotGroups
+    collision : str
+        The flow's collision model (``flow.collision``), for the relaxation-time limit.
+    kernel : str
+        The immersed-boundary kernel (``flow.kernel``), for the cell's clearance of the inlet.
+
+    Returns
+    -------
+    dict
+        ``{"groups": ..., "lattice": ..., "checks": ...}`` (JSON-able; written to
+        ``case.resolved.json`` under ``case``).
+
+    Raises
+    ------
+    CaseError
+        The refusals of the module docstring, naming the key.
+    """
+    import warnings
+
+    from flow_lbm.ib import KERNELS
+    from flow_lbm.units import CS, MACH_LIMIT, SQUARE_DUCT_PEAK_RATIO, lattice_units
+
+    tkey = g.time_key
+    n = g.nodes_across
+    W = float(n)  # n - 1 + 2 * wall_offset, wall_offset = 1/2
+    l = 0.5 * W
+    if g.tau is not None:
+        nu = (g.tau - 0.5) / 3.0
+        u = g.re * nu / W
+    else:
+        u = g.mach * CS / SQUARE_DUCT_PEAK_RATIO
+        nu = u * W / g.re
+    mach = SQUARE_DUCT_PEAK_RATIO * u / CS
+    require(mach <= MACH_LIMIT * (1 + 1e-12), tkey,
+            f"Mach number u_max/c_s = {mach:.4g} exceeds {MACH_LIMIT:g} (Re = {g.re:g}, "
+            f"{n} across, U = {u:.4g}); "
+            + ("lower tau" if g.tau is not None else f"lower mach to <= {MACH_LIMIT:g}"))
+    tau = 0.5 + 3.0 * nu
+    tau_in = 0.5 + g.lambda_mu * (tau - 0.5)
+    lim = TAU_LIMIT.get(collision)
+    if lim is None:
+        raise CaseError(f"flow.collision: {collision!r} is not one of {', '.join(TAU_LIMIT)}")
+    low = min(tau, tau_in)
+    if low < lim:
+        which = "outer" if tau <= tau_in else f"inner (lambda_mu = {g.lambda_mu:g})"
+        need = 0.5 + (lim - 0.5) / min(1.0, g.lambda_mu)
+        fix = (f"raise tau to >= {need:.4g}" if g.tau is not None
+               else f"raise mach (needs tau_out >= {need:.4g}) or nodes_across")
+        raise CaseError(f"{tkey}: {which} relaxation time {low:.5f} is below {lim} for the "
+                        f"{collision} collision (Re = {g.re:g}, {n} across, U = {u:.4g}); {fix}")
+    with warnings.catch_warnings():  # the limits above are this scene's; no duplicate warning
+        warnings.simplefilter("ignore")
+        lat = lattice_units(n, re=g.re, u_mean=u, keys={"re": "case.re", "tau": tkey,
+                                                        "u_mean": tkey,
+                                                        "resolution": "case.nodes_across"})
+    mu_out = nu  # rho = 1
+    mu_in = g.lambda_mu * mu_out
+    a = g.a_over_l * l
+    G_s = mu_out * u / g.ca
+    k_c = g.kc * G_s * a * a
+    mu_s = g.eta * mu_in * a
+    mu_s_dil = g.mu_dil_ratio * mu_s
+    D = u * a / g.pe
+    k_p = g.kp * D / a
+    steps_per_t = l / u  # lattice steps per unit of t U / l
+
+    # the membrane mesh
+    if g.refinement >= 0:
+        r, rkey = g.refinement, "case.refinement"
+    else:
+        r, rkey = _auto_refinement(a), "case.nodes_across"
+    edge = mean_edge(a, r)
+    lo, hi = EDGE_RANGE
+    require(lo <= edge <= hi, rkey,
+            f"the mesh's mean edge {edge:.3g} (refinement {r}, a = {a:.4g}) is outside "
+            f"[{lo:g}, {hi:g}] lattice spacings; "
+            + (f"use refinement {_auto_refinement(a)}" if g.refinement >= 0 else "change a/l"))
+
+    # the membrane's explicit stability, elastic part first (its knob is the time step)
+    common = dict(G_s=G_s, C=g.C, k_c=k_c, mu_in=mu_in, mu_out=mu_out, edge=edge)
+    el = membrane_stability(**common)
+    if max(el["viscous"], el["inertial"]) > 1.0:
+        what = "bending" if el["bending_bound"] else "in-plane"
+        raise CaseError(
+            f"{tkey}: the membrane is beyond its explicit stability estimate ({what} mode k = "
+            f"{el['k']:.3g}: viscous sigma dt/2 = {el['viscous']:.3g}, inertial omega dt/2 = "
+            f"{el['inertial']:.3g}, both must be <= 1; G_s = {G_s:.4g}, k_c = {k_c:.4g}); a "
+            "smaller time step (lower tau or mach) or more nodes_across lowers them")
+    t_m = 0.0
+    visc = None
+    if g.eta > 0.0:
+        s_allow = _allowed_stiffness(el["k"], mu_in, mu_out)
+        spare = s_allow / el["k"] ** 2 - (2.0 + 2.0 * g.C) * G_s  # left for K_1 + G_1
+        t_min = (mu_s + mu_s_dil) / spare if spare > 0 else math.inf
+        if g.maxwell_time > 0.0:
+            t_m = g.maxwell_time * steps_per_t
+        else:
+            t_m = max(2.0 * t_min, MAXWELL_MIN_STEPS)
+        require(t_m >= MAXWELL_MIN_STEPS, "case.maxwell_time",
+                f"t_M = {t_m:.3g} steps is shorter than {MAXWELL_MIN_STEPS:g} steps, too short "
+                f"for the explicit update (raise maxwell_time to >= "
+                f"{MAXWELL_MIN_STEPS / steps_per_t:.3g})")
+        visc = membrane_stability(**common, G_1=mu_s / t_m, K_1=mu_s_dil / t_m)
+        require(max(visc["viscous"], visc["inertial"]) <= 1.0, "case.maxwell_time",
+                f"t_M = {t_m:.4g} steps makes the Maxwell branch (G_1 = {mu_s / t_m:.3g}, K_1 = "
+                f"{mu_s_dil / t_m:.3g}) too stiff for the explicit step (viscous "
+                f"{visc['viscous']:.3g}, inertial {visc['inertial']:.3g}, must be <= 1); use "
+                f"maxwell_time >= {t_min / steps_per_t:.4g} (or 0: automatic)")
+        if t_m / steps_per_t > MAXWELL_ACCURACY:
+            from flow_lbm.units import AccuracyWarning
+
+            # t_min is about proportional to U at fixed groups: a lower mach shortens t_M U/l
+            warnings.warn(
+                f"case.maxwell_time: t_M U/l = {t_m / steps_per_t:.3g} > {MAXWELL_ACCURACY:g}: "
+                "the Maxwell branch relaxes slowly against the flow time l/U, so the membrane "
+                "viscosity acts partly as an extra elastic spring; a lower mach (or tau) "
+                "shortens it in proportion", AccuracyWarning, stacklevel=3)
+
+    # the geometry: arms of m layers beyond the central n x n square (FlowParticipant's formula)
+    m = max(2, int(round(g.arm_length * l)))
+    nx = nz = n + 2 * m
+    half = 0.5 * KERNELS[kernel].width if kernel in KERNELS else 2.0
+    cx, cy, cz = g.start * l, 0.5 * (n - 1), 0.5 * (nz - 1) + g.offset * l
+    x_minus_l = 0.5 * (nx - 1) - l  # node coordinate of the plane x = -l
+    require(a + abs(g.offset) * l + 1.0 <= l, "case.a_over_l",
+            f"the cell (a = {a:.4g}, offset {g.offset * l:.3g}) does not fit the {W:g}-wide arm "
+            "with a lattice spacing to spare")
+    require(cx - a - half >= 1.0, "case.start",
+            f"the cell's trailing edge and its {kernel} support ({half:g}) reach the inlet layer "
+            f"(centre {cx:.4g} lattice units from it, a = {a:.4g}); start >= "
+            f"{(a + half + 1.0) / l:.3g}")
+    need = (cx + a + 1.5) / l  # leading edge at least one spacing before x = -l
+    require(cx + a + 1.0 <= x_minus_l, "case.arm_length",
+            f"the cell does not fit the arm: its leading edge at {cx + a:.4g} lies beyond "
+            f"x = -l at {x_minus_l:.4g} (arm of {m} layers); arm_length >= {need:.3g}")
+
+    # time: t = 0 when the leading edge reaches x = -l, at the Faxen speed of the cell
+    ratio = faxen_speed_ratio(g.a_over_l)
+    distance = x_minus_l - (cx + a)
+    t0_step = int(round(distance / (ratio * u)))
+    steps = t0_step + int(math.ceil(g.t_end * steps_per_t))
+    spinup_steps = int(round(g.spinup * steps_per_t))
+    t0_latest = int(math.ceil(distance / u))  # the cell cannot be slower than U on the axis
+    groups = asdict(g)
+    groups["refinement"] = r
+    groups["maxwell_time"] = t_m / steps_per_t
+    groups["tau"], groups["mach"] = tau, mach
+    lattice = {
+        "nodes_across": n, "width": W, "l": l, "shape": [nx, n, nz], "arm_layers": m,
+        "u_mean": u, "u_max": lat.u_max, "mach": mach, "tau_out": tau, "tau_in": tau_in,
+        "nu_out": nu, "nu_in": g.lambda_mu * nu, "mu_out": mu_out, "mu_in": mu_in,
+        "radius": a, "G_s": G_s, "K_s": (1.0 + 2.0 * g.C) * G_s, "k_c": k_c,
+        "mu_s": mu_s, "mu_s_dil": mu_s_dil, "maxwell_time": t_m,
+        "Y_D": g.Y_D, "Y_C": g.Y_C, "k_p": k_p, "diffusivity": D, "tau_solute": 4.0 * D + 0.5,
+        "refinement": r, "membrane_nodes": 4 * 4 ** r + 2, "triangles": 8 * 4 ** r,
+        "mean_edge": edge, "center": [cx, cy, cz], "x_minus_l": x_minus_l,
+        "steps_per_t": steps_per_t, "spinup_steps": spinup_steps, "t0_step": t0_step,
+        "t0_step_latest": t0_latest, "steps": steps, "cell_speed_ratio": ratio,
+    }
+    checks = {"tau_limit": lim, "collision": collision, "kernel": kernel,
+              "membrane_viscous": el["viscous"], "membrane_inertial": el["inertial"],
+              "membrane_mode_k": el["k"], "bending_bound": el["bending_bound"]}
+    if visc is not None:
+        checks.update(maxwell_viscous=visc["viscous"], maxwell_inertial=visc["inertial"],
+                      maxwell_G_over_mu=t_m * G_s / mu_s)
+    return {"scene": SCENE, "groups": groups, "lattice": lattice, "checks": checks}
+
+
+_BOUNDARIES = {"x_lo": {"kind": "inflow", "value": 1.0}, "x_hi": {"kind": "inflow", "value": 1.0},
+               "y_lo": {"kind": "zero_flux"}, "y_hi": {"kind": "zero_flux"},
+               "z_lo": {"kind": "outflow"}, "z_hi": {"kind": "outflow"}}
+
+
+def _sections(res: dict, g: CrossSlotGroups) -> tuple[dict, dict, dict]:
+    """The derived ``[flow]``, ``[membrane]``, ``[transport]`` tables and the defaults a case may
+    change (the transport's faces and initial values)."""
+    L = res["lattice"]
+    flow = {"scene": "crossslot", "resolution": L["nodes_across"], "arm_length": g.arm_length,
+            "u_mean": L["u_mean"], "tau": L["tau_out"], "viscosity_ratio": g.lambda_mu,
+            "wall_offset": 0.5, "spinup_steps": L["spinup_steps"]}
+    mem = {"law": "skalak", "C": g.C, "G_s": L["G_s"],
+           "mesh": {"kind": "octahedron", "refinement": L["refinement"], "radius": L["radius"],
+                    "center": list(L["center"])}}
+    if g.kc > 0.0:
+        mem["bending"] = {"k_c": L["k_c"]}
+    if g.eta > 0.0:
+        mem["viscosity"] = {"mu_s": L["mu_s"], "mu_s_dil": L["mu_s_dil"],
+                            "maxwell_time": L["maxwell_time"]}
+    if g.damage:
+        mem["damage"] = {"Y_D": g.Y_D, "Y_C": g.Y_C, "k_p": L["k_p"]}
+    tr = {"diffusivity": L["diffusivity"]}
+    tr_defaults = {"initial_outside": 1.0, "initial_inside": 0.0, "boundaries": _BOUNDARIES}
+    return flow, mem, (tr, tr_defaults)
+
+
+def _merge(derived: dict, user: dict, where: str) -> dict:
+    """``derived`` with the user's other keys; a user key that the groups set is refused."""
+    out = dict(user)
+    for k, v in derived.items():
+        if k in user:
+            if isinstance(v, dict) and isinstance(user[k], dict):
+                out[k] = _merge(v, user[k], f"{where}.{k}")
+                continue
+            raise CaseError(f"{where}.{k}: set by the groups of [case] (scene = {SCENE!r}); "
+                            "change [case] instead")
+        out[k] = v
+    return out
+
+
+def expand_case(data: dict) -> dict:
+    """The case file with its ``[case]`` groups turned into lattice tables.
+
+    The derived ``[flow]``, ``[membrane]`` (or ``[cell]``), ``[transport]`` tables and
+    ``coupling.steps`` replace nothing the user gave: the user's tables add the other keys
+    (output, checks, collision model, kernel, the transport's faces); a key the groups set is
+    refused. ``case`` becomes the resolved record of :func:`resolve`.
+
+    Raises
+    ------
+    CaseError
+        An invalid ``[case]``, a refusal of :func:`resolve`, or a derived key set by hand.
+    """
+    g = build(CrossSlotGroups, data["case"], "case")
+    flow_user = data.get("flow") or {}
+    mem_name = "cell" if "cell" in data and "membrane" not in data else "membrane"
+    mem_user = data.get(mem_name) or {}
+    tr_user = data.get("transport") or {}
+    for name, tab in (("flow", flow_user), (mem_name, mem_user), ("transport", tr_user)):
+        if not isinstance(tab, dict):
+            raise CaseError(f"{name}: expected a table, got {type(tab).__name__}")
+    if "damage" in mem_user and not g.damage:
+        raise CaseError(f"{mem_name}.damage: given, but case.damage = false")
+    res = resolve(g, collision=flow_user.get("collision", "trt"),
+                  kernel=flow_user.get("kernel", "peskin4"))
+    flow, mem, (tr, tr_defaults) = _sections(res, g)
+    out = dict(data)
+    out["flow"] = _merge(flow, flow_user, "flow")
+    out[mem_name] = _merge(mem, mem_user, mem_name)
+    out["transport"] = {**tr_defaults, **_merge(tr, tr_user, "transport")}
+    coupling = dict(data.get("coupling") or {})
+    if "steps" in coupling:
+        raise CaseError("coupling.steps: set by case.t_end (and the start position) in a case "
+                        "given in groups; change case.t_end (or run --steps N)")
+    run = data.get("run")
+    if isinstance(run, dict) and "steps" in run:
+        raise CaseError("run.steps: set by case.t_end in a case given in groups")
+    coupling["steps"] = res["lattice"]["steps"]
+    out["coupling"] = coupling
+    out["case"] = res
+    return out
+
+
+def groups_from_sections(flow: dict, membrane: dict, transport: dict) -> dict:
+    """The groups recomputed from the lattice tables (the inverse of :func:`resolve`).
+
+    Reads the tables :func:`expand_case` writes; used to check the conversion round trip.
+    """
+    n = flow["resolution"]
+    W = n - 1 + 2 * flow.get("wall_offset", 0.5)
+    l = 0.5 * W
+    nu = (flow["tau"] - 0.5) / 3.0
+    u = flow["u_mean"]
+    lam = flow["viscosity_ratio"]
+    mesh = membrane["mesh"]
+    a = mesh["radius"]
+    G_s = membrane["G_s"]
+    D = transport["diffusivity"]
+    m = max(2, int(round(flow["arm_length"] * 0.5 * W)))
+    nz = n + 2 * m
+    out = {"re": u * W / nu, "ca": nu * u / G_s, "lambda_mu": lam, "a_over_l": a / l,
+           "C": membrane["C"], "pe": u * a / D, "nodes_across": n, "tau": flow["tau"],
+           "mach": 2.09626 * u / math.sqrt(1.0 / 3.0), "start": mesh["center"][0] / l,
+           "offset": (mesh["center"][2] - 0.5 * (nz - 1)) / l, "arm_length": flow["arm_length"],
+           "refinement": mesh["refinement"]}
+    bend = membrane.get("bending")
+    out["kc"] = bend["k_c"] / (G_s * a * a) if bend else 0.0
+    visc = membrane.get("viscosity")
+    out["eta"] = visc["mu_s"] / (lam * nu * a) if visc else 0.0
+    if visc and visc["mu_s"] > 0:
+        out["mu_dil_ratio"] = visc["mu_s_dil"] / visc["mu_s"]
+    dmg = membrane.get("damage")
+    if dmg:
+        out.update(Y_D=dmg["Y_D"], Y_C=dmg["Y_C"], kp=dmg["k_p"] * a / D)
+    return out
+
+
+def describe(res: dict) -> str:
+    """The resolved groups and lattice values as lines of text (``cellflow plan``)."""
+    g, L, c = res["groups"], res["lattice"], res["checks"]
+    tm = (f", maxwell_time t_M = {g['maxwell_time']:.4g} l/U = {L['maxwell_time']:.4g} steps"
+          if g["eta"] > 0 else "")
+    lines = [
+        f"groups ({res['scene']}): Re = {g['re']:g}, Ca = {g['ca']:g}, lambda_mu = "
+        f"{g['lambda_mu']:g}, eta = {g['eta']:g}, a/l = {g['a_over_l']:g}, C = {g['C']:g}, "
+        f"k_c/(G_s a^2) = {g['kc']:g}, mu'_s/mu_s = {g['mu_dil_ratio']:g}, damage = "
+        f"{g['damage']} (Y_D = {g['Y_D']:g}, Y_C = {g['Y_C']:g} G_s), k'_p = k_p a/D = "
+        f"{g['kp']:g}, Pe = U a/D = {g['pe']:g}",
+        f"  start {g['start']:g} l from the inlet, offset {g['offset']:g} l along z, run to "
+        f"t U/l = {g['t_end']:g} (t = 0: a node reaches x = -l), spin-up {g['spinup']:g} l/U, "
+        f"{g['nodes_across']} nodes across 2l, arms {g['arm_length']:g} l",
+        f"lattice: {L['shape'][0]} x {L['shape'][1]} x {L['shape'][2]} nodes, l = {L['l']:g}, "
+        f"U = {L['u_mean']:.6g}, u_max = {L['u_max']:.6g}, Ma = {L['mach']:.4g}, tau_out = "
+        f"{L['tau_out']:.6g}, tau_in = {L['tau_in']:.6g} (limit {c['tau_limit']} for "
+        f"{c['collision']})",
+        f"  nu_out = {L['nu_out']:.6g}, nu_in = {L['nu_in']:.6g}, G_s = {L['G_s']:.6g}, K_s = "
+        f"{L['K_s']:.6g}, k_c = {L['k_c']:.6g}, mu_s = {L['mu_s']:.6g}, mu'_s = "
+        f"{L['mu_s_dil']:.6g}{tm}",
+        f"  D = {L['diffusivity']:.6g} (tau_g = {L['tau_solute']:.6g}), k_p = {L['k_p']:.6g}, "
+        f"Y_D = {L['Y_D']:g} G_s, Y_C = {L['Y_C']:g} G_s",
+        f"  cell: a = {L['radius']:.6g}, octahedron refinement {L['refinement']} "
+        f"({L['membrane_nodes']} nodes, {L['triangles']} triangles, mean edge "
+        f"{L['mean_edge']:.4g}), centre ({L['center'][0]:.6g}, {L['center'][1]:.6g}, "
+        f"{L['center'][2]:.6g}), x = -l at node {L['x_minus_l']:.6g}",
+        f"  membrane stability (<= 1): viscous {c['membrane_viscous']:.3g}, inertial "
+        f"{c['membrane_inertial']:.3g}"
+        + (f"; with the Maxwell branch {c['maxwell_viscous']:.3g}, {c['maxwell_inertial']:.3g}"
+           if "maxwell_viscous" in c else ""),
+        f"time: l/U = {L['steps_per_t']:.6g} steps, spin-up {L['spinup_steps']} steps, t = 0 "
+        f"at step {L['t0_step']} (estimate: Faxen speed {L['cell_speed_ratio']:.4g} U; "
+        f"{L['t0_step_latest']} at U), {L['steps']} coupled steps",
+    ]
+    return "\n".join(lines)
+
+
+def time_origin(run_dir) -> dict:
+    """The step of ``t = 0`` of a finished run, from its membrane diagnostics.
+
+    ``t = 0`` is the first time a membrane node reaches the plane ``x = -l``: the first row of
+    ``run.h5`` whose leading edge reaches ``lattice.x_minus_l`` of ``case.resolved.json``,
+    interpolated linearly in time between that row and the one before. The leading edge is
+    ``membrane.x_max`` (largest node x) when the membrane reports it, otherwise
+    ``membrane.cx + membrane.a1 / 2`` (volume centroid plus half the x extent, exact for a shape
+    symmetric in x; approximate for the cell's bullet-like shape in the duct). Diagnostics are
+    held between ``diagnostics_every`` rows.
+
+    Returns
+    -------
+    dict
+        ``time`` (the run's time axis, steps) of ``t = 0`` (None if never reached),
+        ``estimate`` (the converter's ``t0_step``), ``steps_per_t`` (``l / U``), so that
+        ``t U / l = (time - t0) / steps_per_t``, and ``from`` (which leading edge was used).
+    """
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from coupler.output import read_diagnostics
+
+    run = Path(run_dir)
+    res = json.loads((run / "case.resolved.json").read_text())["extra"]["case"]
+    diag = read_diagnostics(run / "run.h5")
+    t = np.asarray(diag["time"], dtype=float)
+    if "membrane.x_max" in diag:
+        xm = np.asarray(diag["membrane.x_max"], dtype=float)
+        how = "x_max"
+    else:  # volume centroid + half the x extent: exact for a shape symmetric in x
+        xm = np.asarray(diag["membrane.cx"], dtype=float) + 0.5 * np.asarray(
+            diag["membrane.a1"], dtype=float)
+        how = "cx + a1/2"
+    target = res["lattice"]["x_minus_l"]
+    hit = np.nonzero(xm >= target)[0]
+    t0 = None
+    if hit.size:
+        i = int(hit[0])
+        if i == 0:
+            t0 = float(t[0])
+        else:
+            f = (target - xm[i - 1]) / (xm[i] - xm[i - 1])
+            t0 = float(t[i - 1] + f * (t[i] - t[i - 1]))
+    return {"time": t0, "estimate": res["lattice"]["t0_step"],
+            "steps_per_t": res["lattice"]["steps_per_t"], "from": how}
