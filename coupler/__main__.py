@@ -5,7 +5,8 @@
     python -m coupler run CASE.toml --out DIR [--transport inprocess|mpi] [--force | --restart]
     python -m coupler replay CASE.toml --role membrane --recording RUN/interface --out DIR
     python -m coupler contract            # the interface contract as a table
-    python -m coupler plan CASE.toml      # participants, threads and the mpiexec line
+    python -m coupler plan CASE.toml      # groups and lattice values (a case in groups),
+                                          # participants, threads and the mpiexec line
 
 ``participant`` is internal: the launcher starts each MPI process with it.
 """
@@ -79,6 +80,10 @@ def main(argv=None) -> int:
         if args.command == "plan":
             from coupler.launch import mpi_command
 
+            if isinstance(case.extra.get("case"), dict) and "lattice" in case.extra["case"]:
+                from coupler.groups import describe
+
+                print(describe(case.extra["case"]))
             print("participants:", ", ".join(f"{r} ({case.solver(r)}, {t} threads)"
                                              for r, t in case.threads().items()))
             print(" ".join(mpi_command(case, args.out, steps=case.coupling.steps)))
