@@ -66,7 +66,7 @@ def main(argv=None) -> int:
 
         return worker_main(args.role, args.case, args.out, args.steps, args.transfer, args.quiet,
                            args.restart)
-    from coupler.participant import ParticipantFailed, RunTimeout
+    from coupler.participant import ParticipantFailed, RunInterrupted, RunTimeout
 
     try:
         if args.command == "contract":
@@ -102,6 +102,12 @@ def main(argv=None) -> int:
         print(f"done: {summary['steps']} steps of {', '.join(summary['roles'])} "
               f"({summary['transport']}) in {summary['wall_s']:.2f} s -> {args.out}")
         return 0
+    except RunInterrupted as exc:
+        print(f"interrupted: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:  # before the run started or after it ended: nothing to stop
+        print("interrupted", file=sys.stderr)
+        return 130
     except (CaseError, ParticipantFailed, RunTimeout) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, CaseError) else 1

@@ -27,11 +27,13 @@ time series ``DIR/run.h5`` (group ``diagnostics/``, names ``<role>.<quantity>``)
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -42,11 +44,22 @@ from coupler.contract import check_declarations
 from coupler.errors import CaseError
 from coupler.output import RunWriter, check_run_dir, prepare_run_dir, write_resolved_case, \
     write_summary
-from coupler.participant import ParticipantFailed, RunTimeout
+from coupler.participant import ParticipantFailed, RunInterrupted, RunTimeout, StopRequested
 
 __all__ = ["run_case", "replay_case", "mpiexec", "mpi_command", "participant_env", "finish_run",
-           "coupled_main",
-           "worker_main", "RunTimeout"]
+           "coupled_main", "worker_main", "RunTimeout", "RunInterrupted", "run_processes",
+           "LAUNCHER_PID", "HEARTBEAT_S"]
+
+LAUNCHER_PID = "COUPLER_LAUNCHER_PID"
+"""Environment variable giving the MPI participants the launcher's pid: a participant whose
+launcher has gone (even by ``kill -9``) exits within :data:`WATCH_S`."""
+
+HEARTBEAT_S = "COUPLER_HEARTBEAT_S"
+"""Environment variable: the shortest interval between two reports of an MPI participant in
+``.participant.<role>.json`` (default 0.5 s; 0: after every step)."""
+
+WATCH_S = 0.2
+"""How often a participant checks that its launcher is alive, the launcher its participants."""
 
 THREAD_VARIABLES = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
                     "MKL_NUM_THREADS")
@@ -169,22 +182,164 @@ def run_case(case: CoupledCase, out_dir, *, transport: str | None = None, force:
                     not progress, restart)
 
 
+class _Signals:
+    """While the run goes, SIGINT and SIGTERM raise :class:`StopRequested` in the main
+    thread (the launcher then stops every participant); :meth:`quiet` makes later signals
+    only counted, so that the final writing is not broken off."""
+
+    def __init__(self):
+        self.old = {}
+        self.count = 0
+
+    def _raise(self, signum, frame):
+        self.count += 1
+        raise StopRequested(signum)
+
+    def _note(self, signum, frame):
+        self.count += 1
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.old[sig] = signal.signal(sig, self._raise)
+        return self
+
+    def quiet(self):
+        for sig in self.old:
+            signal.signal(sig, self._note)
+
+    def __exit__(self, *exc):
+        for sig, handler in self.old.items():
+            signal.signal(sig, handler)
+
+
+def _startup_text(case, restart: bool) -> str:
+    text = "starting " + ", ".join(case.roles)
+    spinup = int((case.sections.get("flow") or {}).get("spinup_steps", 0) or 0)
+    if spinup and not restart:
+        text += f" (the flow spins up alone for {spinup} steps first)"
+    return text
+
+
+def _checkpoint_step(out: Path, roles) -> int | None:
+    """The step of the last complete set of checkpoints in ``out``, or None."""
+    from coupler.checkpoint import read_manifest
+    from coupler.restart import CHECKPOINTS
+
+    entries = read_manifest(out / CHECKPOINTS)
+    steps = {entries.get(r, {}).get("step") for r in roles}
+    return steps.pop() if len(steps) == 1 and None not in steps else None
+
+
+def _clean_after_stop(out: Path) -> None:
+    """Leave only complete files: each output's spare copy and empty crash reports removed."""
+    from coupler.output import recover_output
+
+    names = {p.name[1:-len(".h5.spare")] for p in out.glob(".*.h5.spare")}
+    names |= {p.name[1:-len(".h5.prev")] for p in out.glob(".*.h5.prev")}
+    for name in sorted(names):
+        recover_output(out, name)
+    for p in out.glob("fatal.*.txt"):
+        if not p.stat().st_size:
+            p.unlink()
+    for p in out.glob(".participant.*.json*"):
+        p.unlink(missing_ok=True)
+    clean_checkpoints(out)
+
+
+def clean_checkpoints(out) -> None:
+    """Remove the lock file and an empty ``.pending`` folder of ``out/checkpoints`` (call it
+    when no participant runs any more)."""
+    from coupler.checkpoint import LOCK
+    from coupler.restart import CHECKPOINTS, PENDING
+
+    ckpt = Path(out) / CHECKPOINTS
+    (ckpt / LOCK).unlink(missing_ok=True)
+    try:
+        (ckpt / PENDING).rmdir()
+    except OSError:
+        pass
+
+
+def _stopped(out: Path, case, why: str, exit_code: int, info: dict, reached=None,
+             kind: type = RunInterrupted):
+    """Write the summary of a run stopped by a signal or the timeout; return the error."""
+    _clean_after_stop(out)
+    ckpt = _checkpoint_step(out, case.roles)
+    summary = {"status": "interrupted",
+               "reason": f"timeout after {why} s" if kind is RunTimeout else why, "roles": list(case.roles),
+               "steps": case.coupling.steps, **info, "reached_step": reached,
+               "checkpoint_step": ckpt}
+    write_summary(out, summary)
+    at = f" after step {reached} of {case.coupling.steps}" if reached is not None else ""
+    more = (f"last checkpoint at step {ckpt} (continue with --restart)" if ckpt is not None
+            else "no complete checkpoint yet" if case.coupling.checkpoint_every
+            else "no checkpoints (coupling.checkpoint_every = 0)")
+    head = (f"coupled run stopped after {why} s (coupling.timeout_s)" if kind is RunTimeout
+            else f"coupled run stopped by {why}")
+    msg = f"{head}{at}; outputs in {out} readable up to their last frame, {more}"
+    if kind is RunTimeout:
+        return RunTimeout(msg)
+    return RunInterrupted(msg, why, exit_code, summary)
+
+
+def _failed(out: Path, case, exc: ParticipantFailed, info: dict) -> None:
+    _clean_after_stop(out)
+    write_summary(out, {"status": "failed", "error": str(exc), "failed_role": exc.role,
+                        "roles": list(case.roles), "steps": case.coupling.steps, **info,
+                        "checkpoint_step": _checkpoint_step(out, case.roles)})
+
+
 def _run_inprocess(case, participants, out, progress, limit, restart=False):
     from coupler.progress import Progress
     from coupler.transports.inprocess import run_inprocess
 
     n = case.coupling.steps
-    bar = Progress(n, "coupled run", enabled=progress)
+    first = _checkpoint_step(out, case.roles) if restart else 0
+    bar = Progress(n, "coupled run", enabled=progress, start=first or 0)
+    bar.phase(_startup_text(case, restart))
     t0 = time.perf_counter()
-    results = run_inprocess(participants, n, case.coupling.scheme, threads=case.threads(),
-                            out_dir=out, recorders=_recorders(case, out),
-                            on_step=lambda s: bar.update(s + 1), timeout_s=limit or None,
-                            checkpoint_every=case.coupling.checkpoint_every, restart=restart)
-    bar.close()
-    info = {"transport": "inprocess", "wall_s": time.perf_counter() - t0}
-    if restart:
-        info["restarted_from"] = results[0].first_step
-    return finish_run(out, case, results, info)
+    info = {"transport": "inprocess"}
+    report = _Report(out, "run", n)
+
+    def on_step(s):
+        bar.update(s + 1)
+        report.step(s + 1)
+
+    with _Signals() as signals:
+        try:
+            results = run_inprocess(participants, n, case.coupling.scheme,
+                                    threads=case.threads(), out_dir=out,
+                                    recorders=_recorders(case, out),
+                                    on_step=on_step, timeout_s=limit or None,
+                                    checkpoint_every=case.coupling.checkpoint_every,
+                                    restart=restart)
+        except (StopRequested, KeyboardInterrupt) as exc:
+            signals.quiet()
+            bar.close("interrupted")
+            sig = exc if isinstance(exc, StopRequested) else StopRequested(signal.SIGINT)
+            info["wall_s"] = time.perf_counter() - t0
+            raise _stopped(out, case, sig.name, 128 + sig.signum, info,
+                           getattr(exc, "step", None)) from None
+        except RunTimeout as exc:
+            signals.quiet()
+            bar.close("timed out")
+            info["wall_s"] = time.perf_counter() - t0
+            raise _stopped(out, case, limit, 1, info,
+                           getattr(exc, "step", None), RunTimeout) from None
+        except ParticipantFailed as exc:
+            signals.quiet()
+            bar.close("failed")
+            _failed(out, case, exc, {**info, "wall_s": time.perf_counter() - t0})
+            raise
+        signals.quiet()
+        bar.close()
+        report.path.unlink(missing_ok=True)
+        info["wall_s"] = time.perf_counter() - t0
+        if restart:
+            info["restarted_from"] = results[0].first_step
+        bar.phase("writing run.h5, summary.json" + (" and plots" if case.coupling.plots else ""))
+        return finish_run(out, case, results, info)
 
 
 def _failure(out: Path) -> ParticipantFailed | None:
@@ -201,33 +356,177 @@ def _failure(out: Path) -> ParticipantFailed | None:
     return None
 
 
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rpartition(")")[2].split()[0] not in ("Z", "X")
+    except FileNotFoundError:
+        return False
+    except OSError:
+        try:
+            os.kill(pid, 0)
+            return True
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
+
+
+def _reports(out: Path) -> dict:
+    """``{role: report}`` of the MPI participants (``.participant.<role>.json``)."""
+    found = {}
+    for p in out.glob(".participant.*.json"):
+        try:
+            found[p.name.split(".")[2]] = json.loads(p.read_text())
+        except (OSError, ValueError):
+            pass
+    return found
+
+
+def run_processes(launcher_pid: int) -> list:
+    """Pids of the processes started for the run of the launcher ``launcher_pid`` (mpiexec,
+    its proxies and the participants: they carry :data:`LAUNCHER_PID` in their environment)."""
+    mark = f"{LAUNCHER_PID}={launcher_pid}".encode()
+    pids = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit() or int(d) == launcher_pid:
+            continue
+        try:
+            with open(f"/proc/{d}/environ", "rb") as fh:
+                if mark in fh.read().split(b"\0") and _alive(int(d)):
+                    pids.append(int(d))
+        except OSError:
+            pass
+    return pids
+
+
+def _describe_report(r: dict) -> str:
+    ago = time.time() - float(r.get("time", time.time()))
+    return f"{r.get('message', r.get('state', '?'))} ({ago:.1f} s before it ended)"
+
+
+def _pdeathsig():  # pragma: no cover - runs in the child between fork and exec
+    """mpiexec gets SIGKILL when the launcher dies, however it dies (Linux)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _kill_run(proc, out: Path) -> None:
+    """SIGKILL mpiexec's session and every participant; wait until all have gone (2 s)."""
+    pids = [p for p in run_processes(os.getpid())]
+    pids += [int(r["pid"]) for r in _reports(out).values() if "pid" in r]
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    for pid in set(pids):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.02)
+    try:
+        proc.wait(max(0.0, deadline - time.monotonic()) + 0.5)
+    except subprocess.TimeoutExpired:
+        pass
+
+
+_BANNER = (b"=", b"YOUR APPLICATION TERMINATED", b"This typically refers",
+           b"Please see the FAQ")
+
+
+def _relay(stream, chunks: list, bad: list, echo: bool) -> None:
+    """Keep mpiexec's output (and pass it on to stderr when ``echo``, without the banner it
+    prints when a process dies: the launcher says it in one line); note in ``bad`` the pid
+    that banner names."""
+    import re
+
+    for line in iter(stream.readline, b""):
+        chunks.append(line)
+        m = re.search(rb"PID (\d+) RUNNING AT", line)
+        if m and not bad:
+            bad.append(int(m.group(1)))
+        if echo and not line.startswith(_BANNER) and line.strip():
+            sys.stderr.buffer.write(line)
+            sys.stderr.flush()
+
+
 def _run_mpi(case, out, transfer, limit, capture, quiet=False, restart=False):
     cmd = mpi_command(case, out, transfer, steps=case.coupling.steps, quiet=quiet,
                       restart=restart)
     t0 = time.perf_counter()
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PMI_", "HYDI_", "HYDRA_"))}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE if capture else None,
-                            stderr=subprocess.STDOUT if capture else None,
-                            start_new_session=True, env=env)
-    try:
-        log, _ = proc.communicate(timeout=limit or None)
-    except subprocess.TimeoutExpired:
-        _kill(proc)
-        log, _ = proc.communicate()
-        raise RunTimeout(f"coupled run stopped after {limit} s (coupling.timeout_s)"
-                         + (f"\n{log.decode(errors='replace')[-4000:]}" if log else "")) from None
-    except BaseException:
-        _kill(proc)
-        raise
-    log = log.decode(errors="replace") if log else ""
+    env[LAUNCHER_PID] = str(os.getpid())
+    for p in out.glob(".participant.*.json"):
+        p.unlink()
+    info = {"transport": "mpi", "transfer": transfer}
+    chunks: list[bytes] = []
+    with _Signals() as signals:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                start_new_session=True, env=env, preexec_fn=_pdeathsig)
+        bad = []  # pids mpiexec names in its report of a process that died
+        reader = threading.Thread(target=_relay, args=(proc.stdout, chunks, bad, not capture),
+                                  daemon=True)
+        reader.start()
+        died = None  # (role, report) of the first participant seen dead
+        try:
+            while proc.poll() is None:
+                if limit and time.perf_counter() - t0 > limit:
+                    signals.quiet()
+                    _kill_run(proc, out)
+                    info["wall_s"] = time.perf_counter() - t0
+                    raise _stopped(out, case, limit, 1, info,
+                                   _reached(out), RunTimeout) from None
+                if died is None:
+                    for role, r in _reports(out).items():
+                        if r.get("state") != "done" and not _alive(int(r["pid"])):
+                            died = (role, r)
+                            break
+                time.sleep(0.05)
+        except StopRequested as exc:
+            signals.quiet()
+            _kill_run(proc, out)
+            info["wall_s"] = time.perf_counter() - t0
+            if not quiet:
+                sys.stderr.write("\n")
+            raise _stopped(out, case, exc.name, 128 + exc.signum, info, _reached(out)) from None
+        finally:
+            signals.quiet()
+            if proc.poll() is None:  # however the launcher leaves, the run goes with it
+                _kill_run(proc, out)
+        reader.join(2.0)
+    log = b"".join(chunks).decode(errors="replace")
     if proc.returncode != 0:
         failed = _failure(out)
         if failed is None:
-            raise RuntimeError(f"mpiexec exited with code {proc.returncode}: a participant "
-                               "ended without reporting an error (killed, or exited from "
-                               f"native code)\n{log[-4000:]}")
+            reports = _reports(out)
+            named = [(r, rep) for r, rep in reports.items() if bad and rep.get("pid") == bad[0]]
+            if named:
+                died = named[0]
+            if died is None:
+                died = next(((r, rep) for r, rep in _reports(out).items()
+                             if rep.get("state") != "done"), None)
+            if died is None:
+                raise RuntimeError(f"mpiexec exited with code {proc.returncode}: a participant "
+                                   "ended without reporting an error (killed, or exited from "
+                                   f"native code)\n{log[-4000:]}")
+            role, r = died
+            failed = ParticipantFailed(role, f"process {r.get('pid')} died without reporting an "
+                                             "error (killed by a signal, or a crash in native "
+                                             f"code); its last report: {_describe_report(r)}",
+                                       log[-4000:])
         failed.log = log
+        _failed(out, case, failed, {**info, "wall_s": time.perf_counter() - t0})
         raise failed
+    for p in out.glob(".participant.*.json"):
+        p.unlink(missing_ok=True)
     summary = _read_json(out / "summary.json")
     summary["wall_s_launcher"] = time.perf_counter() - t0
     if capture:
@@ -235,15 +534,9 @@ def _run_mpi(case, out, transfer, limit, capture, quiet=False, restart=False):
     return summary
 
 
-def _kill(proc):
-    try:
-        os.killpg(proc.pid, signal.SIGTERM)
-        proc.wait(3)
-    except (ProcessLookupError, subprocess.TimeoutExpired):
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+def _reached(out: Path) -> int | None:
+    steps = [r.get("step") for r in _reports(out).values() if r.get("step") is not None]
+    return min(steps) if steps else None
 
 
 def _read_json(path):
@@ -252,13 +545,59 @@ def _read_json(path):
     return json.loads(Path(path).read_text())
 
 
+class _Report:
+    """This participant's last report, ``DIR/.participant.<role>.json`` (pid, state, step),
+    rewritten atomically at most every :data:`HEARTBEAT_S` (and at each change of state):
+    the launcher names from it a participant that died without reporting an error."""
+
+    def __init__(self, out: Path, role: str, nsteps: int):
+        self.path = out / f".participant.{role}.json"
+        self.tmp = out / f".participant.{role}.json.tmp"
+        self.role, self.nsteps = role, nsteps
+        self.every = float(os.environ.get(HEARTBEAT_S, "0.5"))
+        self.last = 0.0
+        self.state = None
+
+    def __call__(self, state: str, message: str, step: int | None = None) -> None:
+        now = time.time()
+        if state == self.state and now - self.last < self.every:
+            return
+        self.state, self.last = state, now
+        try:
+            self.tmp.write_text(json.dumps({"role": self.role, "pid": os.getpid(),
+                                            "state": state, "step": step, "time": now,
+                                            "message": message}))
+            os.replace(self.tmp, self.path)
+        except OSError:
+            pass
+
+    def step(self, done: int) -> None:
+        self(f"step", f"completed step {done} of {self.nsteps}", done)
+
+
+def _watch_launcher():
+    """Exit this process when the launcher that started the run has gone (a daemon thread;
+    mpiexec then stops the other participants)."""
+    pid = int(os.environ.get(LAUNCHER_PID, "0") or 0)
+    if pid <= 0:
+        return
+
+    def watch():
+        while _alive(pid):
+            time.sleep(WATCH_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="coupler-watch-launcher", daemon=True).start()
+
+
 def worker_main(role: str, case_path, out_dir, steps: int | None = None,
                 transfer: str | None = None, quiet: bool = False, restart: bool = False) -> int:
     """One MPI participant process (``python -m mpi4py -m coupler participant ...``).
 
     On any error it writes ``failed.<role>.txt`` into ``out_dir`` and aborts the
     whole MPI job.  ``restart``: continue from its checkpoint (the launcher has
-    checked the folder, :func:`run_case`).
+    checked the folder, :func:`run_case`).  Started by the launcher, it reports its
+    state in ``.participant.<role>.json`` and exits when the launcher has gone.
     """
     from mpi4py import MPI
 
@@ -272,22 +611,35 @@ def worker_main(role: str, case_path, out_dir, steps: int | None = None,
 
     out = Path(out_dir)
     world = MPI.COMM_WORLD
+    _watch_launcher()
     fatal = open(out / f"fatal.{role}.txt", "w")
     faulthandler.enable(file=fatal)
+    report = None
     try:
         case = load_case(case_path, steps=steps)
+        n = case.coupling.steps
+        report = _Report(out, role, n)
+        report("starting", "starting")
         link = MPILink(role, transfer or case.coupling.transfer.value)
         participant = create(role, case)
-        n = case.coupling.steps
-        bar = Progress(n, "coupled run", enabled=world.rank == 0 and not quiet)
+        first = _checkpoint_step(out, case.roles) if restart else 0
+        bar = Progress(n, "coupled run", enabled=world.rank == 0 and not quiet, start=first or 0)
+        bar.phase(_startup_text(case, restart))
+        report("initializing", "initializing")
         rec = _recorders(case, out).get(role)
         t0 = time.perf_counter()
+
+        def on_step(s):
+            bar.update(s + 1)
+            report.step(s + 1)
+
         result = run_participant(participant, link, n, case.coupling.scheme,
                                  threads=case.threads()[role], out_dir=out, recorder=rec,
-                                 on_step=lambda s: bar.update(s + 1),
+                                 on_step=on_step,
                                  checkpoint_every=case.coupling.checkpoint_every,
                                  restart=restart)
         bar.close()
+        report("finishing", f"finishing after step {n}", n)
         result.summary[f"{role}.process_threads"] = int(os.environ.get("NUMBA_NUM_THREADS", 0))
         results = link.gather(result)
         if world.rank == 0:
@@ -296,7 +648,10 @@ def worker_main(role: str, case_path, out_dir, steps: int | None = None,
                     "wall_s": time.perf_counter() - t0}
             if restart:
                 info["restarted_from"] = results[0].first_step
+            bar.phase("writing run.h5, summary.json" + (" and plots" if case.coupling.plots
+                                                         else ""))
             finish_run(out, case, results, info)
+        report("done", "done", n)
     except BaseException as exc:
         msg = describe_exception(exc)
         import traceback
@@ -308,6 +663,8 @@ def worker_main(role: str, case_path, out_dir, steps: int | None = None,
             tmp = out / f".failed.{role}.txt.part"
             tmp.write_text(msg + "\n" + detail)
             os.replace(tmp, out / f"failed.{role}.txt")
+            if report is not None:
+                report("failed", msg)
         finally:
             sys.stderr.write(f"[coupler] participant {role!r} failed: {msg}\n{detail}")
             sys.stderr.flush()
@@ -337,6 +694,7 @@ def finish_run(out_dir, case: CoupledCase, results, info: dict) -> dict:
     wall = float(info.get("wall_s", math.nan))
     run_steps = n - int(info.get("restarted_from", 0))
     summary = {
+        "status": "completed",
         "roles": list(case.roles),
         "solvers": {r: case.solver(r) for r in case.roles},
         "steps": n,
@@ -359,6 +717,7 @@ def finish_run(out_dir, case: CoupledCase, results, info: dict) -> dict:
     write_summary(out, summary)
     if case.coupling.plots and series:
         plot_diagnostics(out, np.asarray(steps) + 1.0, series)
+    clean_checkpoints(out)
     return summary
 
 
@@ -407,12 +766,13 @@ def replay_case(case: CoupledCase, role: str, recording, out_dir, *, verify: str
     if role not in case.roles:
         raise CaseError(f"--role {role}: the case has no [{role}] section")
     check_run_dir(out_dir, force)
+    participant = create(role, case)  # its table validated before --force empties the folder
     rec = Recording(recording)
     try:
         out = prepare_run_dir(out_dir, force)
         write_resolved_case(out, case)
         t0 = time.perf_counter()
-        result, diffs = run_replay(create(role, case), rec, case.coupling.steps, verify=verify,
+        result, diffs = run_replay(participant, rec, case.coupling.steps, verify=verify,
                                    threads=case.threads()[role], out_dir=out)
         sub = CoupledCase(coupling=case.coupling, sections={role: case.sections[role]},
                           path=case.path, extra=case.extra)

@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
+import sys
 from pathlib import Path
 
 import h5py
@@ -28,7 +30,8 @@ from coupler.caseio import as_dict
 from coupler.errors import CaseError, RunDirError
 
 __all__ = ["check_run_dir", "check_output", "prepare_run_dir", "RunWriter", "resume_run_writer",
-           "read_lattice", "read_diagnostics", "write_summary", "write_resolved_case"]
+           "recover_output", "read_lattice", "read_diagnostics", "write_summary",
+           "write_resolved_case"]
 
 
 def check_run_dir(path, force: bool = False) -> Path:
@@ -102,15 +105,21 @@ def write_summary(out_dir, summary: dict) -> Path:
     """Write ``summary.json`` (scalar results; numpy scalars converted; NaN kept as null)."""
     clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
              for k, v in summary.items()}
-    path = Path(out_dir) / "summary.json"
-    path.write_text(json.dumps(clean, indent=2, default=_json_default) + "\n")
-    return path
+    return _write_atomically(Path(out_dir) / "summary.json",
+                             json.dumps(clean, indent=2, default=_json_default) + "\n")
 
 
 def write_resolved_case(out_dir, case) -> Path:
     """Write ``case.resolved.json``: every parameter of the run, defaults included."""
-    path = Path(out_dir) / "case.resolved.json"
-    path.write_text(json.dumps(as_dict(case), indent=2, default=_json_default) + "\n")
+    return _write_atomically(Path(out_dir) / "case.resolved.json",
+                             json.dumps(as_dict(case), indent=2, default=_json_default) + "\n")
+
+
+def _write_atomically(path: Path, text: str) -> Path:
+    """Write ``text`` to ``path`` so that a kill leaves the old file or the new one."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
     return path
 
 
@@ -124,6 +133,19 @@ def _xdmf_number_type(arr: np.ndarray) -> tuple[str, int]:
 
 class RunWriter:
     """One HDF5 file with its XDMF index for a run (or for one participant of a run).
+
+    The file survives any kill of the writing process (``kill -9``, a timeout, a crash):
+    between two writes it is closed and complete, and a write never touches it.  Each
+    write (a frame, or a batch of diagnostics rows) goes into a second copy of the file,
+    ``.<name>.h5.spare``, which then takes the place of ``<name>.h5`` by a rename (the
+    earlier file is kept by a hard link until then); the write is then repeated on the
+    earlier file, which becomes the next spare.  A reader opening ``<name>.h5`` at any
+    moment therefore sees a complete file holding every write that had returned, and
+    the XDMF index (replaced atomically after each write) never names a frame that is
+    not in the file.  The cost: every write is done twice and the spare takes the
+    file's size on disk while the run goes (removed by :meth:`close`).  A reader that
+    keeps the file open across writes keeps reading the version it opened, except
+    that the catch-up write may change it once that version has become the spare.
 
     Parameters
     ----------
@@ -145,19 +167,72 @@ class RunWriter:
         self.name = name
         self.h5_path = self.dir / f"{name}.h5"
         self.xdmf_path = self.dir / f"{name}.xdmf"
+        self.spare_path, self.prev_path = _shadow_paths(self.dir, name)
         self.spacing = float(spacing)
         self.origin = tuple(float(o) for o in origin)
-        self.file = h5py.File(self.h5_path, "w")
+        for p in (self.spare_path, self.prev_path):
+            p.unlink(missing_ok=True)
+        tmp = self.dir / f".{name}.h5.new"
+        h5py.File(tmp, "w").close()
+        os.replace(tmp, self.h5_path)
+        self.closed = False
+        self.writes = 0
         self._lattice_frames: list[tuple[int, float, dict]] = []
         self._mesh_frames: list[tuple[int, float, dict]] = []
         self._mesh_topology: tuple[str, tuple] | None = None
+        self._triangles: np.ndarray | None = None
         self._diag_rows: list[dict] = []
         self._diag_keys: list[str] | None = None
+        self._diag_count = 0
         self._flush_every = int(diag_flush_every)
+        self._deferred: list | None = None
+
+    def _commit_deferred(self) -> None:
+        """Apply the writes collected since ``self._deferred = []`` in one go (a restart's
+        copy of the earlier frames), then copy the file into the spare."""
+        writes, self._deferred = self._deferred or [], None
+        if not writes:
+            return
+
+        def write(f):
+            for w in writes:
+                w(f)
+
+        self._commit(write)
+
+    def _commit(self, write) -> None:
+        """Apply ``write(h5file)`` to the spare, swap it in, then catch the old file up."""
+        if self.closed:
+            raise ValueError(f"{self.h5_path.name}: the writer is closed")
+        if self._deferred is not None:
+            self._deferred.append(write)
+            return
+        if not self.spare_path.exists():
+            shutil.copyfile(self.h5_path, self.spare_path)
+        try:
+            with h5py.File(self.spare_path, "a", locking=False) as f:
+                write(f)
+        except BaseException:
+            self.spare_path.unlink(missing_ok=True)  # copied again from the file next time
+            raise
+        self.prev_path.unlink(missing_ok=True)
+        try:
+            os.link(self.h5_path, self.prev_path)
+        except OSError:  # no hard links on this file system: a short window without the file
+            os.replace(self.h5_path, self.prev_path)
+        os.replace(self.spare_path, self.h5_path)
+        os.replace(self.prev_path, self.spare_path)
+        try:
+            with h5py.File(self.spare_path, "a", locking=False) as f:
+                write(f)
+        except BaseException:
+            self.spare_path.unlink(missing_ok=True)
+            raise
+        self.writes += 1
 
     # -- lattice fields -------------------------------------------------
     def write_lattice(self, step: int, time: float, fields: dict) -> None:
-        """Store lattice fields of one frame.
+        """Store lattice fields of one frame (complete in the file when this returns).
 
         Parameters
         ----------
@@ -167,10 +242,9 @@ class RunWriter:
             Scalars of shape ``(nx, ny, nz)`` or vectors of shape ``(3, nx, ny, nz)``;
             all of one frame share the lattice shape.
         """
-        grp = self.file.require_group(f"fields/{step:09d}")
-        grp.attrs["time"] = time
         shape = None
         meta = {}
+        datasets = {}
         for key, arr in fields.items():
             arr = np.asarray(arr)
             if arr.ndim == 4 and arr.shape[0] == 3:
@@ -186,9 +260,16 @@ class RunWriter:
                 shape = grid
             elif grid != shape:
                 raise ValueError(f"lattice field {key!r}: shape {grid} differs from {shape}")
-            dset = grp.create_dataset(key, data=data)
-            dset.attrs["axis_order"] = "zyx" if kind == "Scalar" else "zyx,component"
+            datasets[key] = (data, "zyx" if kind == "Scalar" else "zyx,component")
             meta[key] = (kind, data.shape, data.dtype)
+
+        def write(f):
+            grp = f.require_group(f"fields/{step:09d}")
+            grp.attrs["time"] = time
+            for key, (data, order) in datasets.items():
+                grp.create_dataset(key, data=data).attrs["axis_order"] = order
+
+        self._commit(write)
         self._lattice_frames.append((step, float(time), {"shape": shape, "fields": meta}))
         self._write_xdmf()
 
@@ -205,15 +286,12 @@ class RunWriter:
             raise ValueError(f"mesh points: shape {points.shape}, expected (N, 3)")
         if triangles.ndim != 2 or triangles.shape[1] != 3:
             raise ValueError(f"mesh triangles: shape {triangles.shape}, expected (M, 3)")
-        if (self._mesh_topology is None
-                or not np.array_equal(self.file[self._mesh_topology[0]], triangles)):
-            path = f"mesh/topology_{step:09d}"
-            self.file.create_dataset(path, data=triangles)
-            self._mesh_topology = (path, triangles.shape)
-        grp = self.file.require_group(f"mesh/{step:09d}")
-        grp.attrs["time"] = time
-        grp.create_dataset("points", data=points)
+        topology = self._mesh_topology
+        new_topology = self._triangles is None or not np.array_equal(self._triangles, triangles)
+        if new_topology:
+            topology = (f"mesh/topology_{step:09d}", triangles.shape)
         meta = {}
+        datasets = {"points": points}
         for center, data, n in (("Node", point_data or {}, len(points)),
                                 ("Cell", cell_data or {}, len(triangles))):
             for key, arr in data.items():
@@ -221,16 +299,32 @@ class RunWriter:
                 if arr.shape[0] != n or arr.ndim not in (1, 2):
                     raise ValueError(f"mesh {center.lower()} data {key!r}: shape {arr.shape}, "
                                      f"expected ({n},) or ({n}, k)")
-                grp.create_dataset(f"{center.lower()}/{key}", data=arr)
+                datasets[f"{center.lower()}/{key}"] = arr
                 kind = "Scalar" if arr.ndim == 1 else ("Vector" if arr.shape[1] == 3 else "Matrix")
                 meta[key] = (center, kind, arr.shape, arr.dtype)
+
+        def write(f):
+            if new_topology and topology[0] not in f:
+                f.create_dataset(topology[0], data=triangles)
+            grp = f.require_group(f"mesh/{step:09d}")
+            grp.attrs["time"] = time
+            for key, arr in datasets.items():
+                grp.create_dataset(key, data=arr)
+
+        self._commit(write)
+        if new_topology:
+            self._mesh_topology, self._triangles = topology, triangles.copy()
         self._mesh_frames.append((step, float(time), {"topology": self._mesh_topology,
                                                       "npoints": len(points), "data": meta}))
         self._write_xdmf()
 
     # -- diagnostics -------------------------------------------------------
     def diagnostics(self, step: int, time: float, **scalars) -> None:
-        """Append one row of the diagnostics time series (group ``diagnostics/``)."""
+        """Append one row of the diagnostics time series (group ``diagnostics/``).
+
+        Rows reach the file in batches of ``diag_flush_every`` (and at :meth:`flush`,
+        :meth:`close`).
+        """
         row = {"step": step, "time": time, **scalars}
         if self._diag_keys is None:
             self._diag_keys = list(row)
@@ -241,28 +335,36 @@ class RunWriter:
             self.flush()
 
     def flush(self) -> None:
-        """Append buffered diagnostics rows to the file and flush it to disk."""
-        if self._diag_rows:
-            grp = self.file.require_group("diagnostics")
-            grp.attrs["keys"] = json.dumps(self._diag_keys)  # HDF5 lists them sorted
-            for key in self._diag_keys:
-                values = np.array([r[key] for r in self._diag_rows],
-                                  dtype=np.int64 if key == "step" else np.float64)
+        """Append the buffered diagnostics rows to the file (complete when this returns)."""
+        if not self._diag_rows or self.closed:
+            return
+        keys = list(self._diag_keys)
+        columns = {key: np.array([r[key] for r in self._diag_rows],
+                                 dtype=np.int64 if key == "step" else np.float64)
+                   for key in keys}
+        start = self._diag_count
+
+        def write(f):
+            grp = f.require_group("diagnostics")
+            grp.attrs["keys"] = json.dumps(keys)  # HDF5 lists them sorted
+            for key, values in columns.items():
                 if key not in grp:
-                    grp.create_dataset(key, data=values, maxshape=(None,), chunks=(1024,))
-                else:
-                    d = grp[key]
-                    n = d.shape[0]
-                    d.resize((n + len(values),))
-                    d[n:] = values
-            self._diag_rows.clear()
-        self.file.flush()
+                    grp.create_dataset(key, shape=(0,), dtype=values.dtype, maxshape=(None,),
+                                       chunks=(1024,))
+                d = grp[key]
+                d.resize((start + len(values),))
+                d[start:] = values
+
+        self._commit(write)
+        self._diag_count += len(self._diag_rows)
+        self._diag_rows.clear()
 
     def close(self) -> None:
-        """Flush, close the HDF5 file and write the final XDMF index."""
-        if self.file.id.valid:
+        """Write the buffered diagnostics rows and the final XDMF index; drop the spare."""
+        if not self.closed:
             self.flush()
-            self.file.close()
+            self.closed = True
+            self.spare_path.unlink(missing_ok=True)
             self._write_xdmf()
 
     def __enter__(self):
@@ -273,6 +375,8 @@ class RunWriter:
 
     # -- XDMF index --------------------------------------------------------
     def _write_xdmf(self) -> None:
+        if self._deferred is not None:  # frames not yet in the file
+            return
         h5 = self.h5_path.name
         out = ['<?xml version="1.0" ?>', '<Xdmf Version="3.0">', "<Domain>"]
         if self._lattice_frames:
@@ -327,24 +431,75 @@ class RunWriter:
         tmp.replace(self.xdmf_path)
 
 
+def _shadow_paths(out_dir, name: str) -> tuple[Path, Path]:
+    """The spare copy and the swap link of ``<name>.h5`` (see :class:`RunWriter`)."""
+    out = Path(out_dir)
+    return out / f".{name}.h5.spare", out / f".{name}.h5.prev"
+
+
+def _readable(path: Path) -> bool:
+    try:
+        with h5py.File(path, "r"):
+            return True
+    except (OSError, ValueError):
+        return False
+
+
+def recover_output(out_dir, name: str) -> Path | None:
+    """The complete ``<name>.h5`` of a run that was killed, or None when there is none.
+
+    :class:`RunWriter` keeps ``<name>.h5`` complete at every moment; a kill on a file
+    system without hard links, in the instant between two renames, leaves it as
+    ``.<name>.h5.prev`` instead, which is moved back.  The spare copy (perhaps in the
+    middle of a write) is removed.  A file that HDF5 cannot open (written by an earlier
+    version of the writer) is kept as ``.<name>.h5.broken`` and None returned.
+    """
+    out = Path(out_dir)
+    main = out / f"{name}.h5"
+    spare, prev = _shadow_paths(out, name)
+    if not main.exists() and prev.exists() and _readable(prev):
+        os.replace(prev, main)
+    for p in (spare, prev):
+        p.unlink(missing_ok=True)
+    if not main.exists():
+        return None
+    if not _readable(main):
+        os.replace(main, out / f".{name}.h5.broken")
+        return None
+    return main
+
+
+def _batch(writer, frames: int = 16) -> None:
+    """Commit a restart's copied frames every ``frames`` frames (bounded memory)."""
+    if len(writer._deferred) >= frames:
+        writer._commit_deferred()
+        writer._deferred = []
+
+
 def resume_run_writer(out_dir, name: str, step: int, **kwargs) -> RunWriter:
     """A :class:`RunWriter` continuing ``<name>.h5`` of an interrupted run (a restart).
 
     The lattice frames, mesh frames and diagnostics rows of the earlier file up to
     ``step`` (inclusive) are copied into a new file, later ones dropped, so the file
     holds one series without the frames the interrupted run wrote after its
-    checkpoint.  The earlier file is kept as ``.<name>.h5.before-restart`` until the
-    copy is done (and used again if a restart was interrupted while copying).
+    checkpoint, whatever moment the run was stopped at (:func:`recover_output`).
+    The earlier file is kept as ``.<name>.h5.before-restart`` until the copy is done
+    (and used again if a restart was interrupted while copying).  An earlier file
+    that cannot be read is reported on stderr and the new file starts empty.
     """
-    import h5py
-
     out = Path(out_dir)
     src, old = out / f"{name}.h5", out / f".{name}.h5.before-restart"
-    if not old.is_file():
-        if not src.is_file():
+    if not (old.is_file() and _readable(old)):
+        old.unlink(missing_ok=True)
+        if recover_output(out, name) is None:
+            if (out / f".{name}.h5.broken").exists():
+                sys.stderr.write(f"[coupler] {name}.h5 of the interrupted run cannot be read "
+                                 f"(kept as .{name}.h5.broken); its frames before step {step} "
+                                 "are not in the new file\n")
             return RunWriter(out, name, **kwargs)
         src.replace(old)
     writer = RunWriter(out, name, **kwargs)
+    writer._deferred = []
     with h5py.File(old, "r") as f:
         frames = sorted(int(k) for k in f["fields"]) if "fields" in f else []
         for s in (s for s in frames if s <= step):
@@ -354,6 +509,7 @@ def resume_run_writer(out_dir, name: str, step: int, **kwargs) -> RunWriter:
                 a = d[...]
                 data[key] = (np.transpose(a, (3, 2, 1, 0)) if a.ndim == 4 else a.T)
             writer.write_lattice(s, float(g.attrs["time"]), data)
+            _batch(writer)
         mesh = f["mesh"] if "mesh" in f else {}
         topologies = sorted(int(k[9:]) for k in mesh if k.startswith("topology_"))
         for s in sorted(int(k) for k in mesh if k.isdigit()):
@@ -365,6 +521,7 @@ def resume_run_writer(out_dir, name: str, step: int, **kwargs) -> RunWriter:
                               mesh[f"topology_{topo:09d}"][...],
                               point_data={k: v[...] for k, v in g.get("node", {}).items()},
                               cell_data={k: v[...] for k, v in g.get("cell", {}).items()})
+            _batch(writer)
         if "diagnostics" in f:
             d = f["diagnostics"]
             keys = json.loads(d.attrs["keys"]) if "keys" in d.attrs else list(d)
@@ -373,8 +530,12 @@ def resume_run_writer(out_dir, name: str, step: int, **kwargs) -> RunWriter:
                 writer.diagnostics(**{k: (int(cols[k][i]) if k == "step" else float(cols[k][i]))
                                       for k in keys})
     writer.flush()
+    writer._commit_deferred()
+    writer._write_xdmf()
     old.unlink()
     return writer
+
+
 
 
 def read_lattice(h5_path, step: int | None = None, name: str = "velocity") -> np.ndarray:

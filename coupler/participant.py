@@ -36,11 +36,28 @@ from coupler.contract import INIT, ContractError, Declaration, Plan, Scheme, che
 from coupler.errors import CaseError
 
 __all__ = ["Participant", "Context", "Result", "run_participant", "apply_threads", "Aborted",
-           "ParticipantFailed", "RunTimeout"]
+           "Interrupted", "ParticipantFailed", "RunTimeout", "RunInterrupted", "StopRequested"]
 
 
 class Aborted(RuntimeError):
     """This participant stopped because another participant failed."""
+
+
+class Interrupted(Aborted):
+    """This participant stopped at the step boundary its transport asked for (a signal,
+    a timeout), after a final checkpoint when the run checkpoints.
+
+    Attributes
+    ----------
+    step : int
+        Completed steps.
+    checkpoint : bool
+        Whether this participant saved a checkpoint of ``step``.
+    """
+
+    def __init__(self, step: int, checkpoint: bool):
+        self.step, self.checkpoint = int(step), bool(checkpoint)
+        super().__init__(f"stopped after step {step}")
 
 
 @dataclass(frozen=True)
@@ -377,7 +394,10 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
     for s in stages:
         timings[s] = 0.0
     warm_step = nsteps // 4 if nsteps >= 8 else -1
+    last = {}  # the latest in-flight writes (references), for a checkpoint when stopped
     for step in range(first, nsteps):
+        if not link.begin_step(step):
+            _stop(participant, role, plan, step, first, every, out_dir, last, result)
         saving = every and (step + 1) % every == 0
         for stage in stages:
             t0 = time.perf_counter()
@@ -398,8 +418,10 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
             fields["release"] = fields.get("release", 0.0) + time.perf_counter() - t2
             for name, array in outputs.items():
                 write(name, step, array)
-                if saving and name in inflight:
-                    kept[name] = np.array(array, copy=True)
+                if every and name in inflight:
+                    last[name] = array
+                    if saving:
+                        kept[name] = np.array(array, copy=True)
             t3 = time.perf_counter()
             timings[stage] += t2 - t1
             timings["exchange"] += (t1 - t0) + (t3 - t2)
@@ -434,6 +456,21 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
     return result
 
 
+def _stop(participant, role, plan, done, first, every, out_dir, last, result):
+    """Stop the loop before step ``done``; checkpoint that step when the run checkpoints and
+    the loop has not just done so.  The in-flight writes are those of step ``done - 1``,
+    unchanged since (the participant has not run again)."""
+    saved = False
+    if every and done > first and done % every:
+        from coupler.restart import CHECKPOINTS, save_coupled
+
+        save_coupled(Path(out_dir) / CHECKPOINTS, role, plan.roles, done, participant,
+                     {n: np.array(a, copy=True) for n, a in last.items()}, result,
+                     plan.scheme.value)
+        saved = True
+    raise Interrupted(done, saved or bool(every and done > first))
+
+
 def default_threads() -> int:
     """Cores available to this process."""
     try:
@@ -444,6 +481,36 @@ def default_threads() -> int:
 
 class RunTimeout(RuntimeError):
     """The run exceeded its time limit and every participant was stopped."""
+
+
+class StopRequested(BaseException):
+    """Raised in the launcher's main thread by its SIGINT/SIGTERM handler (like
+    ``KeyboardInterrupt``, not an ``Exception``)."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        self.signum = int(signum)
+        self.name = signal.Signals(signum).name
+        super().__init__(self.name)
+
+
+class RunInterrupted(RuntimeError):
+    """A signal stopped the run; every participant was stopped.
+
+    Attributes
+    ----------
+    signal : str
+        ``"SIGINT"`` or ``"SIGTERM"``.
+    exit_code : int
+        ``128 + signal number``, the shell's convention.
+    summary : dict
+        What ``summary.json`` says about it (``"status": "interrupted"``).
+    """
+
+    def __init__(self, message: str, signal_name: str, exit_code: int, summary: dict):
+        self.signal, self.exit_code, self.summary = signal_name, int(exit_code), summary
+        super().__init__(message)
 
 
 class ParticipantFailed(RuntimeError):

@@ -52,6 +52,12 @@ class Link(abc.ABC):
         delivers without copying, or None (the default: the transport copies)."""
         return None
 
+    def begin_step(self, step: int) -> bool:
+        """Whether this participant may start ``step``; False: stop before it (the run
+        was asked to stop and every participant stops at the same step).  The default
+        never stops (a stopped MPI run is ended by the launcher)."""
+        return True
+
     def release(self, inputs: dict) -> None:
         """The participant is done with ``inputs`` (shared-memory slots may be reused)."""
 

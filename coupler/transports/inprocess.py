@@ -16,8 +16,8 @@ import time
 import numpy as np
 
 from coupler.contract import Declaration
-from coupler.participant import Aborted, ParticipantFailed, RunTimeout, describe_exception, \
-    run_participant
+from coupler.participant import Aborted, Interrupted, ParticipantFailed, RunTimeout, \
+    StopRequested, describe_exception, run_participant
 from coupler.transports.base import Link
 
 POLL_S = 0.05
@@ -34,6 +34,25 @@ class Hub:
         self.lock = threading.Lock()
         self.abort = threading.Event()
         self.failure: tuple | None = None
+        self.started: dict[str, int] = {}
+        self.stop_at: int | None = None
+        self.stopped: dict[str, Interrupted] = {}
+
+    def begin_step(self, role: str, step: int) -> bool:
+        """Record that ``role`` starts ``step``, unless the run stops before it."""
+        with self.lock:
+            if self.stop_at is not None and step >= self.stop_at:
+                return False
+            self.started[role] = step
+            return True
+
+    def request_stop(self) -> int:
+        """Stop every participant at one step: after the step the furthest of them has
+        started (it completes it, the others catch up; each checkpoints there)."""
+        with self.lock:
+            if self.stop_at is None:
+                self.stop_at = max(self.started.values(), default=-1) + 1
+            return self.stop_at
 
     def queue(self, name: str, role: str) -> queue.Queue:
         """The queue of field ``name`` to reader ``role``."""
@@ -42,6 +61,10 @@ class Hub:
 
     def fail(self, role: str, exc: BaseException) -> None:
         """Record the first real failure and stop every participant."""
+        if isinstance(exc, Interrupted):
+            with self.lock:
+                self.stopped[role] = exc
+            return
         with self.lock:
             if self.failure is None and not isinstance(exc, Aborted):
                 self.failure = (role, exc)
@@ -54,6 +77,9 @@ class ThreadLink(Link):
 
     def __init__(self, hub: Hub, role: str):
         self.hub, self.role = hub, role
+
+    def begin_step(self, step):
+        return self.hub.begin_step(self.role, step)
 
     def gather_declarations(self, declaration):
         self.hub.declarations[self.role] = declaration
@@ -100,7 +126,7 @@ def run_inprocess(participants, nsteps, scheme="serial", *, threads=None, out_di
     recorders : dict, optional
         ``{role: Recorder}``.
     on_step : callable, optional
-        Progress callback, called by the first participant after each step.
+        Progress callback, called with each step once every participant has completed it.
     grace_s : float
         After a failure, how long to wait for the other participants to stop.
     timeout_s : float, optional
@@ -121,6 +147,10 @@ def run_inprocess(participants, nsteps, scheme="serial", *, threads=None, out_di
         The first participant's error (the original exception is its cause).
     RunTimeout
         The watchdog fired.
+    StopRequested, KeyboardInterrupt
+        Raised in the calling thread by a signal: every participant is stopped at one
+        step (:meth:`Hub.request_stop`) and, when the run checkpoints, checkpoints it;
+        re-raised once they have stopped (at most ``grace_s`` later).
     """
     roles = [p.role for p in participants]
     hub = Hub(roles)
@@ -128,13 +158,26 @@ def run_inprocess(participants, nsteps, scheme="serial", *, threads=None, out_di
     threads = threads or {}
     recorders = recorders or {}
 
+    done, shown = {}, [-1]
+
+    def stepped(role, step):
+        # progress follows the participant furthest behind: the run ends with it
+        with hub.lock:
+            done[role] = step
+            low = min(done.values()) if len(done) == len(roles) else -1
+            new = low > shown[0]
+            if new:
+                shown[0] = low
+        if new:
+            on_step(low)
+
     def body(p, first):
         try:
             results[p.role] = run_participant(
                 p, ThreadLink(hub, p.role), nsteps, scheme, threads=threads.get(p.role, 1),
                 out_dir=out_dir, recorder=recorders.get(p.role),
-                on_step=on_step if first else None, checkpoint_every=checkpoint_every,
-                restart=restart)
+                on_step=None if on_step is None else (lambda s, r=p.role: stepped(r, s)),
+                checkpoint_every=checkpoint_every, restart=restart)
         except BaseException as exc:
             hub.fail(p.role, exc)
 
@@ -144,27 +187,40 @@ def run_inprocess(participants, nsteps, scheme="serial", *, threads=None, out_di
         w.start()
     t0 = time.monotonic()
     timed_out = False
+    stop = None
     try:
-        while any(w.is_alive() for w in workers):
-            if timeout_s and time.monotonic() - t0 > timeout_s:
-                timed_out = True
-                hub.abort.set()
-                hub.barrier.abort()
-            if hub.abort.is_set():
-                deadline = time.monotonic() + grace_s
-                for w in workers:
-                    w.join(max(0.0, deadline - time.monotonic()))
-                break
-            workers[0].join(POLL_S)
-    except KeyboardInterrupt:
-        hub.abort.set()
-        hub.barrier.abort()
-        raise
-    if timed_out and hub.failure is None:
-        raise RunTimeout(f"coupled run stopped after {timeout_s} s (coupling.timeout_s)")
+        try:
+            while any(w.is_alive() for w in workers):
+                if timeout_s and time.monotonic() - t0 > timeout_s:
+                    timed_out = True
+                    hub.request_stop()
+                    break
+                if hub.abort.is_set():
+                    break
+                workers[0].join(POLL_S)
+        except (StopRequested, KeyboardInterrupt) as exc:
+            stop = exc
+            hub.request_stop()
+        # stopping: every participant completes the agreed step (and checkpoints it)
+        deadline = time.monotonic() + grace_s
+        for w in workers:
+            w.join(max(0.0, deadline - time.monotonic()))
+    except (StopRequested, KeyboardInterrupt):  # a second signal: do not wait any longer
+        pass
+    finally:
+        if any(w.is_alive() for w in workers):
+            hub.abort.set()
+            hub.barrier.abort()
     if hub.failure is not None:
         role, exc = hub.failure
         raise ParticipantFailed(role, describe_exception(exc)) from exc
-    if hub.abort.is_set():
+    if stop is not None:
+        stop.step = hub.stop_at
+        raise stop
+    if timed_out:
+        exc = RunTimeout(f"coupled run stopped after {timeout_s} s (coupling.timeout_s)")
+        exc.step = hub.stop_at
+        raise exc
+    if hub.abort.is_set() or hub.stopped:
         raise ParticipantFailed("?", "aborted")
     return [results[r] for r in roles]

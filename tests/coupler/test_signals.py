@@ -1,0 +1,125 @@
+"""SIGINT and SIGTERM to the launcher of a real coupled run (in process and MPI): every process
+of the run stops within 5 s, the outputs are readable, summary.json says "interrupted", the
+launcher prints one line (no traceback) and exits with 128 + the signal; in process the run
+checkpoints the step it stopped at and the restart from it equals the uninterrupted run.
+``kill -9`` of the launcher's group leaves no process of the run, and a participant killed
+on its own is named in the error with its last report."""
+
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from coupler.errors import CaseError
+from coupler.launch import mpiexec, run_processes
+from tests.coupler import runs
+from tests.coupler.h5files import h5_datasets
+
+STEPS, EVERY = 400, 10
+
+
+def _mpi(transport):
+    if transport == "mpi":
+        try:
+            mpiexec()
+        except CaseError:  # pragma: no cover - the environment ships the mpich wheel
+            pytest.skip("no mpiexec next to sys.executable")
+
+
+def _one_line(stderr: str, start: str) -> str:
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(start), stderr[-3000:]
+    assert "Traceback" not in stderr
+    return lines[0]
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("transport, sig", [
+    pytest.param("inprocess", signal.SIGINT),
+    pytest.param("inprocess", signal.SIGTERM),
+    pytest.param("mpi", signal.SIGINT, marks=pytest.mark.mpi),
+    pytest.param("mpi", signal.SIGTERM, marks=pytest.mark.mpi),
+])
+def test_signal_stops_the_run_and_leaves_it_readable(tmp_path, transport, sig):
+    _mpi(transport)
+    case = runs.write_scene(tmp_path / "case.toml", STEPS, EVERY)
+    out = tmp_path / "run"
+    proc = runs.start(case, out, transport)
+    runs.wait_for_step(proc, out, EVERY + 3)
+    pids = run_processes(proc.pid)
+    t0 = time.monotonic()
+    os.kill(proc.pid, sig)
+    _, err = proc.communicate(timeout=30)
+    stopped = time.monotonic() - t0
+    runs.wait_gone(pids, timeout=max(0.1, 5.0 - stopped))
+    assert stopped < 5.0
+    assert proc.returncode == 128 + sig
+    line = _one_line(err, f"interrupted: coupled run stopped by {signal.Signals(sig).name}")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["reason"] == signal.Signals(sig).name
+    assert summary["checkpoint_step"] is not None and summary["checkpoint_step"] >= EVERY
+    assert f"last checkpoint at step {summary['checkpoint_step']}" in line
+    runs.check_readable(out)
+    assert not list(out.glob(".*.h5.*")), "spare copies left"
+    if transport == "inprocess":
+        # every participant stopped at one step and checkpointed it
+        assert summary["checkpoint_step"] == summary["reached_step"]
+        if sig == signal.SIGINT:
+            _restart_equals_uninterrupted(tmp_path, case, out, summary["checkpoint_step"])
+
+
+def _restart_equals_uninterrupted(tmp_path, case, out, step):
+    """The restart from the signal's checkpoint to ``step + 6`` equals ``step + 6`` steps in
+    one go (the final checkpoint holds the in-flight fields of the step it stopped at)."""
+    end = step + 6
+    runs.run(case, tmp_path / "full", "inprocess", "--steps", str(end))
+    runs.run(case, out, "inprocess", "--restart", "--steps", str(end))
+    a, b = h5_datasets(tmp_path / "full"), h5_datasets(out)
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+@pytest.mark.mpi
+@pytest.mark.timeout(300)
+def test_kill_9_of_the_launcher_group_leaves_no_process(tmp_path):
+    """The launcher dies without a chance to clean up: mpiexec gets SIGKILL from the kernel
+    (PR_SET_PDEATHSIG) and each participant exits when it sees its launcher gone."""
+    _mpi("mpi")
+    case = runs.write_scene(tmp_path / "case.toml", STEPS, EVERY)
+    out = tmp_path / "run"
+    proc = runs.start(case, out, "mpi")
+    runs.wait_for_step(proc, out, 3)
+    pids = run_processes(proc.pid)
+    assert len(pids) >= 4  # mpiexec, its proxy and three participants
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=10)
+    assert runs.wait_gone(pids) < 5.0
+    runs.check_readable(out)
+
+
+@pytest.mark.mpi
+@pytest.mark.timeout(300)
+def test_a_killed_participant_is_named_with_its_last_report(tmp_path):
+    _mpi("mpi")
+    case = runs.write_scene(tmp_path / "case.toml", STEPS, EVERY)
+    out = tmp_path / "run"
+    proc = runs.start(case, out, "mpi")
+    runs.wait_for_step(proc, out, 5)
+    pid = runs.report(out, "membrane")["pid"]
+    pids = run_processes(proc.pid)
+    os.kill(pid, signal.SIGKILL)
+    _, err = proc.communicate(timeout=30)
+    runs.wait_gone(pids)
+    assert proc.returncode == 1
+    line = [ln for ln in err.splitlines() if ln.startswith("error:")]
+    assert len(line) == 1 and "Traceback" not in err, err[-3000:]
+    assert line[0].startswith(f"error: participant 'membrane' failed: process {pid} died "
+                              "without reporting an error"), line[0]
+    assert "its last report: completed step" in line[0]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and summary["failed_role"] == "membrane"
+    runs.check_readable(out)
