@@ -58,6 +58,10 @@ HEARTBEAT_S = "COUPLER_HEARTBEAT_S"
 """Environment variable: the shortest interval between two reports of an MPI participant in
 ``.participant.<role>.json`` (default 0.5 s; 0: after every step)."""
 
+STOP_GRACE_S = 3.5
+"""In-process: how long the launcher waits for the participants to stop at the agreed step
+after a signal or the timeout (then the process ends with them)."""
+
 WATCH_S = 0.2
 """How often a participant checks that its launcher is alive, the launcher its participants."""
 
@@ -312,6 +316,7 @@ def _run_inprocess(case, participants, out, progress, limit, restart=False):
                                     threads=case.threads(), out_dir=out,
                                     recorders=_recorders(case, out),
                                     on_step=on_step, timeout_s=limit or None,
+                                    grace_s=STOP_GRACE_S,
                                     checkpoint_every=case.coupling.checkpoint_every,
                                     restart=restart)
         except (StopRequested, KeyboardInterrupt) as exc:

@@ -295,9 +295,11 @@ def check_restart(case, out_dir, force: bool = False) -> int:
 
 def prepare_restart(out_dir) -> Path:
     """Clear what the interrupted run left that the restart must not read: its failure
-    reports (``failed.*.txt``, ``fatal.*.txt``) and incomplete checkpoint sets."""
+    reports (``failed.*.txt``, ``fatal.*.txt``), the participants' last reports and
+    incomplete checkpoint sets (the outputs are repaired by each participant's
+    :func:`coupler.output.resume_run_writer`)."""
     out = Path(out_dir)
-    for pattern in ("failed.*.txt", "fatal.*.txt", ".failed.*.part"):
+    for pattern in ("failed.*.txt", "fatal.*.txt", ".failed.*.part", ".participant.*.json*"):
         for p in out.glob(pattern):
             p.unlink()
     shutil.rmtree(out / CHECKPOINTS / PENDING, ignore_errors=True)

@@ -2,8 +2,8 @@
 of the run stops within 5 s, the outputs are readable, summary.json says "interrupted", the
 launcher prints one line (no traceback) and exits with 128 + the signal; in process the run
 checkpoints the step it stopped at and the restart from it equals the uninterrupted run.
-``kill -9`` of the launcher's group leaves no process of the run, and a participant killed
-on its own is named in the error with its last report."""
+A participant killed on its own is named in the error with its last report (``kill -9`` of
+the launcher's group: tests/coupler/test_kill.py)."""
 
 import json
 import os
@@ -81,24 +81,6 @@ def _restart_equals_uninterrupted(tmp_path, case, out, step):
     assert a.keys() == b.keys()
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-
-
-@pytest.mark.mpi
-@pytest.mark.timeout(300)
-def test_kill_9_of_the_launcher_group_leaves_no_process(tmp_path):
-    """The launcher dies without a chance to clean up: mpiexec gets SIGKILL from the kernel
-    (PR_SET_PDEATHSIG) and each participant exits when it sees its launcher gone."""
-    _mpi("mpi")
-    case = runs.write_scene(tmp_path / "case.toml", STEPS, EVERY)
-    out = tmp_path / "run"
-    proc = runs.start(case, out, "mpi")
-    runs.wait_for_step(proc, out, 3)
-    pids = run_processes(proc.pid)
-    assert len(pids) >= 4  # mpiexec, its proxy and three participants
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.communicate(timeout=10)
-    assert runs.wait_gone(pids) < 5.0
-    runs.check_readable(out)
 
 
 @pytest.mark.mpi
