@@ -32,7 +32,26 @@ from flow_lbm.geometry import (BoundaryLinks, box_sdf, duct_quadrature_weights, 
                                square_duct_profile, union_sdf)
 from flow_lbm.units import SQUARE_DUCT_Q_COEFF
 
-__all__ = ["CrossSlot", "crossslot", "Opening"]
+__all__ = ["CrossSlot", "crossslot", "Opening", "MAX_CELL_RE", "min_stable_resolution"]
+
+#: Largest cell Reynolds number ``U / nu = Re / W`` (``U`` the mean inlet speed, ``nu`` the
+#: lattice viscosity, ``W = n - 1 + 2 delta``) at which the coupled cross-slot (TRT with
+#: Lambda = 3/16, interpolated bounce-back walls, mass-flux openings with mass levelling,
+#: started from rest) stayed mirror-symmetric and finite: at the Mach limit (``U =
+#: 0.0275``) 12 across held Re 50 (U/nu = 4.17) for 12000 steps, 16 across Re 68 (4.25)
+#: for 10000; the symmetry error grew (4.5: 16 across Re 72, 12 across Re 55) or the run
+#: blew up (4.75: 20 across Re 95 after 2500 steps; 5.0: 12 and 16 across at Re 80 at
+#: 1000 / 2000; 6.0: 20 across at Re 120). Halving U at tau = 0.5165 (16 across, Re 40,
+#: U/nu = 2.5) is stable where the Mach-limit U at that tau (Re 80, 5.0) is not, so the
+#: bound is on U/nu, not on tau alone (docs/validation/crossslot_stability.md).
+MAX_CELL_RE = 4.2
+
+
+def min_stable_resolution(re: float, wall_offset: float = 0.5,
+                          cell_re: float = MAX_CELL_RE) -> int:
+    """Fewest nodes across at which a cross-slot at Reynolds number ``re`` keeps
+    ``U / nu = Re / W <= cell_re`` (:data:`MAX_CELL_RE`), ``W = n - 1 + 2 wall_offset``."""
+    return max(4, int(np.ceil(re / cell_re - 2.0 * wall_offset + 1.0 - 1e-9)))
 
 
 @dataclass(frozen=True)
@@ -165,6 +184,35 @@ class CrossSlot:
         z = np.arange(nz) - self.center[2]
         ramp_z = np.clip(np.abs(z) / self.half_width, 0.0, 1.0) * np.sign(z)  # outwards
         u[2, m:m + n, :, :] = ramp_z[None, None, :] * prof.T[:, :, None]
+        u[:, self.solid] = 0.0
+        return u
+
+    def swirl(self, amplitude: float) -> np.ndarray:
+        """A swirl about the outlet (z) axis centred in the cross, (3, nx, ny, nz): the
+        deterministic seed of the spiral-vortex branch.
+
+        ``u_x = -A (y / l) g``, ``u_y = A (x / l) g``, ``u_z = 0`` with
+        ``g = exp(-(x^2 + y^2 + z^2) / l^2)`` (physical coordinates, origin at the centre):
+        divergence-free (``g`` depends on x and y only through ``x^2 + y^2``), zero at solid
+        nodes. ``u_y`` is odd in x and ``u_x`` odd in y where the symmetric flow has them
+        even: like the spiral (``omega_z`` changes sign under both mirrors) it breaks the
+        ``x -> -x`` and ``y -> -y`` mirrors and keeps ``z -> -z``. Its order
+        parameter (:meth:`order_parameter`) is about ``4 A / U`` (``omega_z = 2 A / l`` at
+        the centre, ``W = 2 l``). As the seed of
+        ``tests/validation/test_crossslot_bifurcation.py``.
+
+        Parameters
+        ----------
+        amplitude : float
+            ``A`` (lattice units; a positive A turns counter-clockwise seen from +z).
+        """
+        nx, ny, nz = self.shape
+        i, j, k = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
+        x, y, z = self.physical(i, j, k)
+        g = np.exp(-(x ** 2 + y ** 2 + z ** 2) / self.half_width ** 2)
+        u = np.zeros((3,) + self.shape)
+        u[0] = -amplitude * y / self.half_width * g
+        u[1] = amplitude * x / self.half_width * g
         u[:, self.solid] = 0.0
         return u
 

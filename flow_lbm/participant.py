@@ -38,7 +38,12 @@ Scenes (``[flow] scene``):
   Started from the exact linear profile.
 * ``"crossslot"``: :func:`flow_lbm.crossslot.crossslot`, velocity profiles at the four
   openings; ``spinup_steps`` steps of the flow alone before the coupled run (the cell
-  enters a developed flow).
+  enters a developed flow), from rest plus, with ``perturbation``, the swirl that seeds the
+  spiral vortex (:meth:`flow_lbm.crossslot.CrossSlot.swirl`); the spun-up flow is cached
+  (``background``, :meth:`FlowParticipant.background_key`), so a sweep over the membrane's
+  parameters spins the flow up once. Lattices whose cell Reynolds number ``U/nu = Re/W``
+  exceeds :data:`flow_lbm.crossslot.MAX_CELL_RE` (known to blow up) are refused, naming
+  the resolution that works.
 * ``"periodic"``: a fully periodic box with a uniform ``body_force``.
 
 ``flow.velocity`` is a required contract field; when no partner reads it, the array returned
@@ -55,9 +60,12 @@ replaces it).
 
 from __future__ import annotations
 
+import json
 import math
+import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
@@ -65,12 +73,18 @@ from numba import njit, prange
 
 from coupler.caseio import build, require
 from coupler.contract import Declaration
-from coupler.errors import InstabilityError
+from coupler.errors import CaseError, InstabilityError
 from coupler.participant import Participant
 
 __all__ = ["FlowParticipant", "FlowSection", "macroscopic_velocity"]
 
 SCENES = ("shear", "crossslot", "periodic")
+
+#: ``flow.background = "auto"`` caches spin-ups of at least this many steps: shorter ones
+#: (tests, smoke runs) are not worth a lattice-sized file in the cache.
+BACKGROUND_MIN_STEPS = 1000
+#: Format version in every cached spin-up's key: bump it when the spin-up changes meaning.
+BACKGROUND_FORMAT = "coupled-flow-spinup-1"
 
 
 @dataclass(frozen=True)
@@ -116,6 +130,26 @@ class FlowSection:
         Cross-slot wall distance beyond the last node rows, (0, 1].
     spinup_steps : int
         Flow-only steps before the coupled run (cross-slot), >= 0.
+    perturbation : float
+        Cross-slot: amplitude, in units of U, of the swirl about the outlet axis added to
+        the fluid at rest at the start of the spin-up
+        (:meth:`flow_lbm.crossslot.CrossSlot.swirl`, deterministic), in [-0.5, 0.5]; 0 (the
+        default) keeps the mirror-symmetric start, which above the critical Re (about 42)
+        converges to the unstable symmetric state; about 0.05 lets the spiral vortex grow
+        (the study's Re 80 regime). Its sign picks the spiral's sense (positive:
+        ``omega_z > 0``).
+    background : str
+        Cached steady background flow of the cross-slot spin-up (:mod:`flow_lbm.background`
+        layout): ``"auto"`` (default) looks the spun-up flow up under a key of the
+        flow-relevant parameters only (:meth:`FlowParticipant.background_key`: resolution,
+        geometry, tau, U, Re, collision, magic, precision, perturbation, spin-up steps and
+        levelling; not the membrane or the transport, so a sweep over Ca or eta spins the
+        flow up once) and loads it, or spins up and saves it, when ``spinup_steps >=``
+        :data:`BACKGROUND_MIN_STEPS`; ``"on"``: the same for any spin-up; ``"off"``: never.
+        A loaded flow equals the spun-up one bit for bit (tested).
+    background_dir : str
+        Folder of the cache (relative to the working directory); default
+        ``build/flow-cache/`` in the repository.
     check_every : int
         Steps between finiteness / runaway checks (|u| < 0.3) and refreshes of an unread
         ``flow.velocity``, >= 1.
@@ -141,6 +175,9 @@ class FlowSection:
     re: float = 0.0
     wall_offset: float = 0.5
     spinup_steps: int = 0
+    perturbation: float = 0.0
+    background: str = "auto"
+    background_dir: str = ""
     check_every: int = 100
     output_every: int = 0
     threads: Optional[int] = None
@@ -170,6 +207,23 @@ class FlowSection:
                     "to match)")
         require(0.0 < self.wall_offset <= 1.0, "wall_offset", "must lie in (0, 1]")
         require(self.spinup_steps >= 0, "spinup_steps", "must be >= 0")
+        require(0.0 <= abs(self.perturbation) <= 0.5, "perturbation",
+                f"must lie in [-0.5, 0.5] (units of U), got {self.perturbation}")
+        require(self.perturbation == 0.0 or self.scene == "crossslot", "perturbation",
+                "only the cross-slot scene has one")
+        require(self.background in ("auto", "on", "off"), "background",
+                f"{self.background!r}: auto, on or off")
+        if self.scene == "crossslot":
+            from flow_lbm.crossslot import MAX_CELL_RE, min_stable_resolution
+
+            width = self.resolution - 1 + 2 * self.wall_offset
+            cell = self.crossslot_u_mean() / self.nu
+            require(cell <= MAX_CELL_RE * (1 + 1e-12), "resolution",
+                    f"{self.resolution} nodes across is too coarse for flow.re = "
+                    f"{cell * width:.4g}: the cell Reynolds number U/nu = Re/W = {cell:.3g} "
+                    f"exceeds {MAX_CELL_RE}, where the cross-slot is known to blow up; use "
+                    f"flow.resolution >= {min_stable_resolution(cell * width, self.wall_offset)}"
+                    f" (or flow.re <= {MAX_CELL_RE * width:.4g} at this resolution)")
         require(self.check_every >= 1, "check_every", "must be >= 1")
         require(self.output_every >= 0, "output_every", "must be >= 0")
         require(self.threads is None or self.threads >= 1, "threads", "must be >= 1")
@@ -487,8 +541,9 @@ class FlowParticipant(Participant):
         self.mass_target = None
         if self._cs is not None and self._levels_mass(s):
             self.mass_target = s.interior_mass()
+        self.background = {"status": "none"}
         if context.restart_step is None:  # a restart restores the state after it
-            self._step_solver(self.cfg.spinup_steps)
+            self.background = self._spin_up()
         self.u = np.zeros((3,) + self.shape)
         self.u_after = np.zeros((3,) + self.shape)  # velocity after the step (box / output)
         self.velocity_read = "flow.velocity" in context.plan.readers
@@ -528,6 +583,84 @@ class FlowParticipant(Participant):
                 self.inside = np.zeros(self.shape, dtype=bool)
             out["flow.inside"] = self.inside
         return out
+
+    # ------------------------------------------------------------------ spin-up
+    def background_key(self) -> dict:
+        """What the spun-up cross-slot flow depends on (JSON-able; the cache key).
+
+        Resolution, arm length and wall offset (the geometry), tau, the resolved U and Re,
+        collision, the resolved magic parameter, precision (the solver's dtype), the
+        perturbation, the number of spin-up steps and the mass-levelling period (the
+        levelling steps are part of the state), the solver class (its population layout)
+        and :data:`BACKGROUND_FORMAT`. Not in it: the membrane, the transport, the viscosity
+        ratio and the IB kernel (they act only after the spin-up), threads and output.
+        """
+        c = self.cfg
+        s = self.solver
+        u = c.crossslot_u_mean()
+        width = c.resolution - 1 + 2 * c.wall_offset
+        return {"format": BACKGROUND_FORMAT, "scene": c.scene, "resolution": int(c.resolution),
+                "arm_length": float(c.arm_length), "wall_offset": float(c.wall_offset),
+                "tau": float(c.tau), "u_mean": float(u), "re": float(u * width / c.nu),
+                "collision": c.collision, "magic": float(c.resolved_magic),
+                "precision": np.dtype(s.dtype).name, "perturbation": float(c.perturbation),
+                "spinup_steps": int(c.spinup_steps),
+                "level_every": int(c.check_every) if self.mass_target is not None else 0,
+                "solver": type(s).__name__}
+
+    def _perturb(self):
+        """The swirl of ``flow.perturbation`` on the fluid at rest (an even, first step)."""
+        c = self.cfg
+        if c.perturbation != 0.0 and self._cs is not None:
+            u0 = self._cs.swirl(c.perturbation * c.crossslot_u_mean())
+            self.solver.initialize(1.0, u0)
+
+    def _spin_up(self) -> dict:
+        """Perturbation and ``spinup_steps`` flow-only steps, or the cached result of the
+        same (``flow.background``); returns what was done (``status``: "off", "loaded",
+        "saved", "not saved" or "refused ..." then spun up, with ``path`` and ``key``)."""
+        from coupler.checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
+        from flow_lbm.background import DEFAULT_DIR, key_hash
+
+        c, s = self.cfg, self.solver
+        n = c.spinup_steps
+        use = (self._cs is not None and n > 0 and hasattr(s, "_buf")
+               and (c.background == "on" or (c.background == "auto" and n >= BACKGROUND_MIN_STEPS)))
+        if not use:
+            self._perturb()
+            self._step_solver(n)
+            return {"status": "off"}
+        key = self.background_key()
+        h = key_hash(key)
+        where = (Path(c.background_dir) if c.background_dir else DEFAULT_DIR) / h
+        out = {"path": str(where), "key": h}
+        why = "missing"
+        if has_checkpoint(where, "flow"):
+            try:
+                arrays, meta = load_checkpoint(where, "flow")
+                pop = arrays["populations"]
+                if meta.get("key") != json.loads(json.dumps(key)):
+                    why = "its key differs"
+                elif pop.shape != s._buf.shape or pop.dtype != s._buf.dtype:
+                    why = "its populations do not match the lattice"
+                else:
+                    s.load_state({"populations": pop, "time_step": arrays["time_step"]})
+                    print(f"flow: started from the cached spun-up flow {where}", file=sys.stderr)
+                    return {**out, "status": "loaded"}
+            except (CaseError, OSError, KeyError, ValueError) as exc:
+                why = f"unreadable ({exc})"
+            print(f"flow: cached background flow {where} refused: {why}; spinning up",
+                  file=sys.stderr)
+        self._perturb()
+        self._step_solver(n)
+        st = s.state_arrays()
+        if not np.isfinite(st["populations"]).all():
+            return {**out, "status": "not saved (not finite)"}
+        save_checkpoint(where, "flow", {"populations": st["populations"],
+                                        "time_step": st["time_step"]},
+                        {"step": int(s.time_step), "key": key, "hash": h})
+        print(f"flow: saved the spun-up flow to {where} (flow.background)", file=sys.stderr)
+        return {**out, "status": "saved" if why == "missing" else f"saved (replaced: {why})"}
 
     # ------------------------------------------------------------------ pieces
     @staticmethod
