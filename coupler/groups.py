@@ -44,7 +44,8 @@ from typing import Optional
 from coupler.caseio import build, require
 from coupler.errors import CaseError
 
-__all__ = ["CrossSlotGroups", "TAU_LIMIT", "EDGE_RANGE", "MAXWELL_MIN_STEPS", "MAXWELL_ACCURACY",
+__all__ = ["CrossSlotGroups", "TAU_LIMIT", "EDGE_RANGE", "STABILITY_LIMIT", "MAXWELL_MIN_STEPS",
+           "MAXWELL_ACCURACY",
            "resolve", "expand_case", "groups_from_sections", "membrane_stability",
            "faxen_speed_ratio", "mean_edge", "describe", "time_origin", "is_groups_case"]
 
@@ -57,6 +58,12 @@ modes lose their damping as ``tau -> 1/2``."""
 EDGE_RANGE = (0.5, 2.0)
 """Admissible mean mesh edge in lattice spacings: finer leaves membrane modes the kernel cannot
 see (undamped by the fluid), coarser lets fluid leak between the nodes."""
+STABILITY_LIMIT = 0.5
+"""Largest admissible ratio of :func:`membrane_stability`. Measured onset (the shipped cases at
+16 across, refinement 3, G_s and k_c scaled up, 400 coupled steps): Re 40 stable at 0.62 and
+0.74, unstable at 0.88 (step 60), 1.05 (step 14), 1.25 (step 7); Re 0.4 stable at 0.66 and
+0.93, unstable at 1.14 (step 11). The limit keeps a factor 1.8 in the ratio (3 in G_s) below
+the lowest onset."""
 MAXWELL_MIN_STEPS = 2.0
 """Shortest Maxwell time in lattice steps (:mod:`membrane_fem.viscosity`: t_M >= a few dt)."""
 MAXWELL_ACCURACY = 0.1
@@ -126,7 +133,7 @@ class CrossSlotGroups:
         mean edge is closest to the lattice spacing.
     maxwell_time : float
         Maxwell time of the membrane viscosity in ``l / U`` (>= 0); 0: twice the shortest the
-        membrane stability estimate allows (and at least :data:`MAXWELL_MIN_STEPS` steps).
+        membrane stability estimate admits (and at least :data:`MAXWELL_MIN_STEPS` steps).
     """
 
     re: float
@@ -221,43 +228,101 @@ def _auto_refinement(radius: float) -> int:
     return min(range(8), key=lambda r: abs(math.log(approx(r))))
 
 
-def membrane_stability(*, G_s, C, k_c, mu_in, mu_out, edge, G_1=0.0, K_1=0.0, rho=1.0, dt=1.0):
-    """Explicit-step stability estimate of the membrane in the fluid (docs/paper_scene.md).
+@lru_cache(maxsize=None)
+def _kernel_transfer(kernel: str, points: int = 256):
+    """Wavenumbers ``k`` in (0, pi] and the kernel's factors there (:func:`membrane_stability`).
 
-    The fastest membrane mode has the wavenumber ``k = pi / h`` of the mesh, ``h = max(edge, dx)``
-    (modes finer than the lattice are not carried by the fluid). Its restoring stiffness per unit
-    area is ``S = max((K_s + G_s + K_1 + G_1) k^2, k_c k^4)``: in-plane longitudinal modes (2-D
-    modulus ``K + G`` of the linearised Skalak law plus the Maxwell branch's ``K_1 = mu'_s / t_M``,
-    ``G_1 = mu_s / t_M``) and bending (Helfrich, zero spontaneous curvature). The membrane moves
-    with the fluid (``x += dt u``); two limits of the fluid's response:
+    ``T(k) = Phi(k) P(k)``: spreading a sheet mode ``e^{ikx}`` onto the lattice multiplies it by
+    the kernel's Fourier transform ``Phi(k) = int phi(r) cos(kr) dr``, interpolating it back by
+    ``P(k)``, the mean over point positions ``X`` of ``sum_j phi(X - j) cos(k (j - X))``;
+    ``N(k)``, the mean over sheet positions of ``sum_jj' phi_j phi_j' exp(-k |j - j'|)`` (the
+    smoothing of the sheet's Stokes response across it); ``m = sum_j phi_j^2`` (3/8 for
+    peskin4), the inverse of the fluid mass per area that one step's force accelerates.
+    """
+    import numpy as np
 
-    * viscous (Stokes): a force density ``f e^{ikx}`` on a plane between two fluids moves it at
-      ``f / (2 k (mu_in + mu_out))``, so the mode decays at ``sigma = S / (2 k (mu_in + mu_out))``
-      and explicit Euler needs ``sigma dt <= 2``;
-    * inertial: the mode carries the added mass ``rho / k`` of each side and oscillates at
-      ``omega^2 = S k / (2 rho)``; the explicit step needs ``omega dt <= 2``.
+    from flow_lbm.ib import KERNELS, phi
+
+    w = KERNELS[kernel].width
+    k = np.linspace(math.pi / points, math.pi, points)
+    r = np.linspace(-0.5 * w, 0.5 * w, 801)
+    big_phi = np.trapezoid(phi(kernel, r)[None, :] * np.cos(k[:, None] * r[None, :]), r, axis=1)
+    xs = (np.arange(32) + 0.5) / 32
+    j = np.arange(-w, w + 1, dtype=float)
+    d = j[None, :] - xs[:, None]                                 # (positions, nodes)
+    wts = phi(kernel, -d.ravel()).reshape(d.shape)
+    p = (wts[None] * np.cos(k[:, None, None] * d[None])).sum(axis=2).mean(axis=1)
+    e = np.exp(-k[:, None, None] * np.abs(j[:, None] - j[None, :])[None])
+    n = np.einsum("pi,kij,pj->kp", wts, e, wts).mean(axis=1)
+    m = float((wts ** 2).sum(axis=1).mean())
+    return k, big_phi * p, n, m
+
+
+def membrane_stability(*, G_s, C, k_c, mu_in, mu_out, edge, G_1=0.0, K_1=0.0, rho=1.0, dt=1.0,
+                       kernel="peskin4"):
+    """Explicit-step stability estimate of the immersed membrane (docs/paper_scene.md).
+
+    A membrane mode of wavenumber ``k`` (``0 < k <= pi / h``, ``h = max(edge, dx)``) has the
+    restoring stiffness per area ``S(k) = max((K_s + G_s + K_1 + G_1) k^2, k_c k^4)``: in-plane
+    longitudinal modes (2-D modulus ``K + G`` of the linearised Skalak law, ``K_s = (1 + 2C)
+    G_s``, plus the Maxwell branch's ``K_1 = mu'_s / t_M``, ``G_1 = mu_s / t_M``) and bending
+    (Helfrich, zero spontaneous curvature). The membrane moves with the interpolated fluid
+    velocity (``x += dt u``), so one step displaces the mode by ``-S T(k) R x`` with ``T`` the
+    kernel's spread-and-interpolate factor and ``R`` the fluid's response over one step, which
+    is bounded by both of
+
+    * inertial: a force per area accelerates at most the fluid within the kernel, mass
+      ``rho / m`` per area (``m = sum_j phi_j^2``), so ``R <= m dt^2 / (2 rho)``;
+    * viscous (Stokes): the steady response of a sheet between two fluids, ``f / (2k (mu_in +
+      mu_out))``, smoothed across the sheet by ``N(k)``, so ``R <= N dt / (2k (mu_in + mu_out))``
+      (the unsteady response rises monotonically to the steady one).
+
+    Explicit Euler is stable while ``S T R <= 2``: the mode is unstable only when both
+    ``omega dt / 2 = sqrt(S T m / rho) dt / 2`` and ``sigma dt / 2 = S T N dt / (4k (mu_in +
+    mu_out))`` exceed 1. The kernel factors come from :func:`_kernel_transfer`.
 
     Returns
     -------
     dict
-        ``viscous`` = ``sigma dt / 2`` and ``inertial`` = ``omega dt / 2`` (each must be <= 1),
-        ``k``, ``stiffness`` S, and ``bending_bound`` (whether bending gives S).
+        ``ratio``: ``max_k min(omega dt / 2, sigma dt / 2)`` (unstable above about 0.8;
+        :func:`resolve` admits :data:`STABILITY_LIMIT`), ``inertial`` and
+        ``viscous`` at that ``k``, ``k``, ``stiffness`` ``S(k)`` and ``bending_bound`` (whether
+        bending gives ``S`` there).
     """
+    import numpy as np
+
+    k, T, N, m = _kernel_transfer(kernel)
     h = max(edge, 1.0)
-    k = math.pi / h
+    sel = k <= math.pi / h + 1e-12
+    k, T, N = k[sel], T[sel], N[sel]
     K_s = (1.0 + 2.0 * C) * G_s
     s_plane = (K_s + G_s + K_1 + G_1) * k * k
     s_bend = k_c * k ** 4
-    S = max(s_plane, s_bend)
-    sigma = S / (2.0 * k * (mu_in + mu_out))
-    omega = math.sqrt(S * k / (2.0 * rho))
-    return {"viscous": 0.5 * sigma * dt, "inertial": 0.5 * omega * dt, "k": k, "stiffness": S,
-            "bending_bound": s_bend > s_plane}
+    S = np.maximum(s_plane, s_bend)
+    inertial = 0.5 * np.sqrt(np.maximum(S * T, 0.0) * m / rho) * dt
+    viscous = S * T * N * dt / (4.0 * k * (mu_in + mu_out))
+    ratio = np.minimum(inertial, viscous)
+    i = int(np.argmax(ratio))
+    return {"ratio": float(ratio[i]), "inertial": float(inertial[i]),
+            "viscous": float(viscous[i]), "k": float(k[i]), "stiffness": float(S[i]),
+            "bending_bound": bool(s_bend[i] > s_plane[i])}
 
 
-def _allowed_stiffness(k, mu_in, mu_out, rho=1.0, dt=1.0):
-    """Largest ``S`` with both ratios of :func:`membrane_stability` <= 1."""
-    return min(4.0 * k * (mu_in + mu_out) / dt, 8.0 * rho / (k * dt * dt))
+def _shortest_maxwell_time(common: dict, mu_s: float, mu_s_dil: float) -> float:
+    """Smallest Maxwell time (steps) with the :func:`membrane_stability` ratio at most
+    :data:`STABILITY_LIMIT` (bisection in ``log t_M``; the ratio falls as ``t_M`` grows)."""
+    def ratio(t):
+        return membrane_stability(**common, G_1=mu_s / t, K_1=mu_s_dil / t)["ratio"]
+
+    lo, hi = 1e-6, 1e12
+    if ratio(hi) > STABILITY_LIMIT:
+        return math.inf
+    if ratio(lo) <= STABILITY_LIMIT:
+        return lo
+    for _ in range(60):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if ratio(mid) > STABILITY_LIMIT else (lo, mid)
+    return hi
 
 
 def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4") -> dict:
@@ -344,21 +409,21 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
             + (f"use refinement {_auto_refinement(a)}" if g.refinement >= 0 else "change a/l"))
 
     # the membrane's explicit stability, elastic part first (its knob is the time step)
-    common = dict(G_s=G_s, C=g.C, k_c=k_c, mu_in=mu_in, mu_out=mu_out, edge=edge)
+    half = 0.5 * KERNELS[kernel].width if kernel in KERNELS else 2.0
+    common = dict(G_s=G_s, C=g.C, k_c=k_c, mu_in=mu_in, mu_out=mu_out, edge=edge,
+                  kernel=kernel if kernel in KERNELS else "peskin4")
     el = membrane_stability(**common)
-    if max(el["viscous"], el["inertial"]) > 1.0:
+    if el["ratio"] > STABILITY_LIMIT:
         what = "bending" if el["bending_bound"] else "in-plane"
         raise CaseError(
             f"{tkey}: the membrane is beyond its explicit stability estimate ({what} mode k = "
-            f"{el['k']:.3g}: viscous sigma dt/2 = {el['viscous']:.3g}, inertial omega dt/2 = "
-            f"{el['inertial']:.3g}, both must be <= 1; G_s = {G_s:.4g}, k_c = {k_c:.4g}); a "
+            f"{el['k']:.3g}: inertial omega dt/2 = {el['inertial']:.3g} and viscous sigma dt/2 = "
+            f"{el['viscous']:.3g}, one must be <= 1; G_s = {G_s:.4g}, k_c = {k_c:.4g}); a "
             "smaller time step (lower tau or mach) or more nodes_across lowers them")
     t_m = 0.0
     visc = None
     if g.eta > 0.0:
-        s_allow = _allowed_stiffness(el["k"], mu_in, mu_out)
-        spare = s_allow / el["k"] ** 2 - (2.0 + 2.0 * g.C) * G_s  # left for K_1 + G_1
-        t_min = (mu_s + mu_s_dil) / spare if spare > 0 else math.inf
+        t_min = _shortest_maxwell_time(common, mu_s, mu_s_dil)
         if g.maxwell_time > 0.0:
             t_m = g.maxwell_time * steps_per_t
         else:
@@ -368,10 +433,11 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
                 f"for the explicit update (raise maxwell_time to >= "
                 f"{MAXWELL_MIN_STEPS / steps_per_t:.3g})")
         visc = membrane_stability(**common, G_1=mu_s / t_m, K_1=mu_s_dil / t_m)
-        require(max(visc["viscous"], visc["inertial"]) <= 1.0, "case.maxwell_time",
+        require(visc["ratio"] <= STABILITY_LIMIT, "case.maxwell_time",
                 f"t_M = {t_m:.4g} steps makes the Maxwell branch (G_1 = {mu_s / t_m:.3g}, K_1 = "
-                f"{mu_s_dil / t_m:.3g}) too stiff for the explicit step (viscous "
-                f"{visc['viscous']:.3g}, inertial {visc['inertial']:.3g}, must be <= 1); use "
+                f"{mu_s_dil / t_m:.3g}) too stiff for the explicit step (inertial "
+                f"{visc['inertial']:.3g}, viscous {visc['viscous']:.3g}: the smaller must be <= "
+                f"{STABILITY_LIMIT:g}); use "
                 f"maxwell_time >= {t_min / steps_per_t:.4g} (or 0: automatic)")
         if t_m / steps_per_t > MAXWELL_ACCURACY:
             from flow_lbm.units import AccuracyWarning
@@ -386,7 +452,6 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
     # the geometry: arms of m layers beyond the central n x n square (FlowParticipant's formula)
     m = max(2, int(round(g.arm_length * l)))
     nx = nz = n + 2 * m
-    half = 0.5 * KERNELS[kernel].width if kernel in KERNELS else 2.0
     cx, cy, cz = g.start * l, 0.5 * (n - 1), 0.5 * (nz - 1) + g.offset * l
     x_minus_l = 0.5 * (nx - 1) - l  # node coordinate of the plane x = -l
     require(a + abs(g.offset) * l + 1.0 <= l, "case.a_over_l",
@@ -425,11 +490,12 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
         "t0_step_latest": t0_latest, "steps": steps, "cell_speed_ratio": ratio,
     }
     checks = {"tau_limit": lim, "collision": collision, "kernel": kernel,
-              "membrane_viscous": el["viscous"], "membrane_inertial": el["inertial"],
-              "membrane_mode_k": el["k"], "bending_bound": el["bending_bound"]}
+              "membrane_ratio": el["ratio"], "membrane_viscous": el["viscous"],
+              "membrane_inertial": el["inertial"], "membrane_mode_k": el["k"],
+              "bending_bound": el["bending_bound"]}
     if visc is not None:
-        checks.update(maxwell_viscous=visc["viscous"], maxwell_inertial=visc["inertial"],
-                      maxwell_G_over_mu=t_m * G_s / mu_s)
+        checks.update(maxwell_ratio=visc["ratio"], maxwell_viscous=visc["viscous"],
+                      maxwell_inertial=visc["inertial"], maxwell_G_over_mu=t_m * G_s / mu_s)
     return {"scene": SCENE, "groups": groups, "lattice": lattice, "checks": checks}
 
 
@@ -578,10 +644,10 @@ def describe(res: dict) -> str:
         f"({L['membrane_nodes']} nodes, {L['triangles']} triangles, mean edge "
         f"{L['mean_edge']:.4g}), centre ({L['center'][0]:.6g}, {L['center'][1]:.6g}, "
         f"{L['center'][2]:.6g}), x = -l at node {L['x_minus_l']:.6g}",
-        f"  membrane stability (<= 1): viscous {c['membrane_viscous']:.3g}, inertial "
-        f"{c['membrane_inertial']:.3g}"
-        + (f"; with the Maxwell branch {c['maxwell_viscous']:.3g}, {c['maxwell_inertial']:.3g}"
-           if "maxwell_viscous" in c else ""),
+        f"  membrane stability estimate (<= {STABILITY_LIMIT:g}): {c['membrane_ratio']:.3g} at k = "
+        f"{c['membrane_mode_k']:.3g} (inertial {c['membrane_inertial']:.3g}, viscous "
+        f"{c['membrane_viscous']:.3g})"
+        + (f"; with the Maxwell branch {c['maxwell_ratio']:.3g}" if "maxwell_ratio" in c else ""),
         f"time: l/U = {L['steps_per_t']:.6g} steps, spin-up {L['spinup_steps']} steps, t = 0 "
         f"at step {L['t0_step']} (estimate: Faxen speed {L['cell_speed_ratio']:.4g} U; "
         f"{L['t0_step_latest']} at U), {L['steps']} coupled steps",

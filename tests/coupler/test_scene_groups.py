@@ -74,7 +74,8 @@ def test_groups_round_trip(name, n):
     # the run lasts t_end l/U after the estimated t = 0, to one step
     run_t = (out["coupling"]["steps"] - L["t0_step"]) / L["steps_per_t"]
     assert 0.0 <= run_t - g["t_end"] < 1.0 / L["steps_per_t"]
-    assert abs(out["flow"]["spinup_steps"] / L["steps_per_t"] - g["spinup"]) <= 0.5 / L["steps_per_t"]
+    spin = out["flow"]["spinup_steps"]
+    assert abs(spin / L["steps_per_t"] - g["spinup"]) <= 0.5 / L["steps_per_t"]
     # the study's mesh at 80 across: 8192 triangles / 4098 nodes, edge ~ the lattice spacing
     if n == 80:
         assert (L["refinement"], L["membrane_nodes"], L["triangles"]) == (5, 4098, 8192)
@@ -131,17 +132,35 @@ def test_faxen_speed_of_a_sphere_on_the_duct_axis():
     assert faxen_speed_ratio(0.0) == PEAK
 
 
+def test_kernel_factors_of_the_stability_estimate():
+    """Peskin's conditions fix the kernel factors at the ends: T(0) = 1 (zeroth moment),
+    T(pi) = 0 (even and odd nodes carry 1/2 each), m = sum phi^2 = 3/8; N(0) = 1."""
+    from coupler.groups import _kernel_transfer
+
+    k, T, N, m = _kernel_transfer("peskin4")
+    assert m == pytest.approx(3.0 / 8.0, abs=1e-12)
+    assert T[-1] == pytest.approx(0.0, abs=1e-9) and k[-1] == pytest.approx(math.pi)
+    assert T[0] == pytest.approx(1.0, abs=2e-4) and N[0] == pytest.approx(1.0, abs=2e-2)
+    assert np.all(np.diff(T) < 0) and np.all(np.diff(N) < 0)
+
+
 def test_membrane_stability_estimate():
-    """The two ratios follow their formulas; bending sets the stiffness when k_c k^2 > K + G."""
-    s = membrane_stability(G_s=1e-3, C=1.0, k_c=0.0, mu_in=0.1, mu_out=0.2, edge=0.8)
-    k = math.pi  # edge below the lattice spacing: k = pi / dx
-    S = 4e-3 * k * k
-    assert s["viscous"] == pytest.approx(0.5 * S / (2 * k * 0.3), rel=1e-14)
-    assert s["inertial"] == pytest.approx(0.5 * math.sqrt(S * k / 2), rel=1e-14)
-    b = membrane_stability(G_s=1e-3, C=1.0, k_c=1e-2, mu_in=0.1, mu_out=0.2, edge=2.0)
-    assert b["bending_bound"] and b["stiffness"] == pytest.approx(1e-2 * (math.pi / 2) ** 4)
-    assert not membrane_stability(G_s=1e-3, C=1.0, k_c=1e-3, mu_in=0.1, mu_out=0.2,
-                                  edge=2.0)["bending_bound"]
+    """The ratio is max_k of the smaller of the inertial and viscous ratios, at the reported k."""
+    from coupler.groups import _kernel_transfer
+
+    k, T, N, m = _kernel_transfer("peskin4")
+    s = membrane_stability(G_s=1e-2, C=1.0, k_c=0.0, mu_in=0.1, mu_out=0.2, edge=0.8)
+    S = 4e-2 * k * k
+    inertial = 0.5 * np.sqrt(S * T * m)
+    viscous = S * T * N / (4 * k * 0.3)
+    want = np.minimum(inertial, viscous)
+    assert s["ratio"] == pytest.approx(want.max(), rel=1e-12)
+    i = int(np.argmax(want))
+    assert s["k"] == k[i] and s["inertial"] == pytest.approx(inertial[i], rel=1e-12)
+    # a coarse mesh (edge 2 dx) only has modes k <= pi/2; bending sets S when k_c k^2 > K + G
+    b = membrane_stability(G_s=1e-3, C=1.0, k_c=1e-1, mu_in=0.1, mu_out=0.2, edge=2.0)
+    assert b["k"] <= math.pi / 2 and b["bending_bound"]
+    assert b["stiffness"] == pytest.approx(1e-1 * b["k"] ** 4, rel=1e-12)
 
 
 REFUSALS = [
@@ -153,9 +172,10 @@ REFUSALS = [
     (dict(mach=0.12), {}, "case.mach: Mach number"),
     (dict(nodes_across=16, refinement=0), {}, "case.refinement:"),
     (dict(nodes_across=16, refinement=6), {}, "case.refinement:"),
-    (dict(nodes_across=40, ca=0.002), {}, "case.mach: the membrane is beyond"),
-    (dict(nodes_across=40, eta=10.0, maxwell_time=1e-4), {}, r"case\.maxwell_time: .* shorter than 2"),
-    (dict(nodes_across=40, eta=10.0, maxwell_time=0.02), {}, r"case\.maxwell_time: .* too stiff"),
+    (dict(nodes_across=40, ca=1e-4), {}, "case.mach: the membrane is beyond"),
+    (dict(nodes_across=40, eta=10.0, maxwell_time=1e-4), {},
+     r"case\.maxwell_time: .* shorter than 2"),
+    (dict(nodes_across=40, eta=10.0, maxwell_time=0.005), {}, r"case\.maxwell_time: .* too stiff"),
     (dict(nodes_across=40, arm_length=2.0), {}, "case.arm_length: the cell does not fit"),
     (dict(nodes_across=40, start=0.3), {}, "case.start:"),
     (dict(nodes_across=40, a_over_l=0.97), {}, "case.a_over_l:"),
@@ -198,14 +218,15 @@ def test_coupling_steps_come_from_t_end():
 
 
 def test_maxwell_time_accuracy_warning():
-    """The automatic Maxwell time at Re 40 is long against l/U: a warning says so."""
+    """The automatic Maxwell time at Re 40, eta = 40 is long against l/U: a warning says so
+    (0.25 l/U at 80 across; 0.002 l/U at Re 0.4)."""
     from flow_lbm.units import AccuracyWarning
 
     with pytest.warns(AccuracyWarning, match=r"case\.maxwell_time: t_M U/l"):
-        expand_case(_paper("re40", nodes_across=40, eta=10.0))
+        expand_case(_paper("re40", eta=40.0))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        expand_case(_paper("re0.4", nodes_across=40, eta=10.0))
+        expand_case(_paper("re0.4", eta=40.0))
 
 
 def test_descriptive_case_table_unchanged():
@@ -278,3 +299,41 @@ def test_time_origin_from_the_diagnostics(tmp_path):
             w.diagnostics(s, float(s + 1), **{"membrane.cx": cx, "membrane.a1": 16.0})
     got = time_origin(tmp_path)
     assert got["time"] == pytest.approx(44.4, abs=1e-12) and got["from"] == "cx + a1/2"
+
+
+def _scaled_membrane_case(tmp_path, factor: float, steps: int):
+    """The Re 40 case at 16 across (refinement 3) with G_s and k_c times ``factor``, flow and
+    membrane only, given in lattice units (the groups would refuse it)."""
+    data = expand_case(_paper("re40", nodes_across=16, refinement=3, spinup=0.5))
+    lat = data["case"]["lattice"]
+    mem = data["membrane"]
+    mem["G_s"] *= factor
+    mem["bending"]["k_c"] *= factor
+    mem["diagnostics_every"] = 1
+    for role in ("flow", "membrane"):
+        data[role]["output_every"] = 0
+    del data["transport"]
+    data["case"] = {"description": "scaled stiffness"}
+    data["coupling"] = {"steps": steps, "plots": False, "transport": "inprocess"}
+    ratio = membrane_stability(G_s=mem["G_s"], C=1.0, k_c=mem["bending"]["k_c"],
+                               mu_in=lat["mu_in"], mu_out=lat["mu_out"],
+                               edge=lat["mean_edge"])["ratio"]
+    return case_from_dict(data), ratio
+
+
+@pytest.mark.slow
+def test_stability_estimate_brackets_the_onset(tmp_path):
+    """Below the estimate's onset the run is stable, above it the membrane force blows up
+    within a few steps (docs/paper_scene.md: stable at ratio 0.62 and 0.74, unstable from 0.88;
+    21 s on 2 idle cores)."""
+    from coupler.launch import run_case
+    from coupler.participant import ParticipantFailed
+
+    case, ratio = _scaled_membrane_case(tmp_path, 1024.0, 400)
+    assert 0.55 < ratio < 0.7
+    summary = run_case(case, tmp_path / "stable", progress=False)
+    assert abs(summary["final"]["membrane.volume_change"]) < 0.01
+    case, ratio = _scaled_membrane_case(tmp_path, 4096.0, 400)
+    assert 1.1 < ratio < 1.4
+    with pytest.raises(ParticipantFailed, match="membrane force"):
+        run_case(case, tmp_path / "unstable", progress=False)
