@@ -28,7 +28,8 @@ Definitions (the study's where it gives them):
 The lattice time step is fixed by exactly one of ``tau`` (relaxation time of the outer fluid) or
 ``mach`` (``u_max / c_s`` of the inlet profile, ``u_max = 2.09626 U``). Refused before anything is
 written (:class:`~coupler.errors.CaseError`, one line naming the key): a relaxation time (outer or
-inner) below :data:`TAU_LIMIT` of the collision model, ``Ma > 0.1``, a mean mesh edge outside
+inner) below :data:`TAU_LIMIT` of the collision model, ``Ma > 0.1``, a cell Reynolds number
+``Re / W`` above :data:`flow_lbm.crossslot.MAX_CELL_RE`, a mean mesh edge outside
 :data:`EDGE_RANGE` lattice spacings, a membrane beyond the explicit stability estimate
 (:func:`membrane_stability`), a Maxwell time shorter than :data:`MAXWELL_MIN_STEPS` steps or too
 stiff for that estimate, a cell that does not fit the arm or the cross-section.
@@ -380,6 +381,12 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
                else f"raise mach (needs tau_out >= {need:.4g}) or nodes_across")
         raise CaseError(f"{tkey}: {which} relaxation time {low:.5f} is below {lim} for the "
                         f"{collision} collision (Re = {g.re:g}, {n} across, U = {u:.4g}); {fix}")
+    from flow_lbm.crossslot import MAX_CELL_RE, min_stable_resolution
+
+    require(g.re / W <= MAX_CELL_RE * (1 + 1e-12), "case.nodes_across",
+            f"{n} across is too coarse for Re = {g.re:g}: the cell Reynolds number U/nu = Re/W = "
+            f"{g.re / W:.3g} exceeds {MAX_CELL_RE}, where the cross-slot is known to blow up; "
+            f"use nodes_across >= {min_stable_resolution(g.re)}")
     with warnings.catch_warnings():  # the limits above are this scene's; no duplicate warning
         warnings.simplefilter("ignore")
         lat = lattice_units(n, re=g.re, u_mean=u, keys={"re": "case.re", "tau": tkey,

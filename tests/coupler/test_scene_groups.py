@@ -170,6 +170,7 @@ REFUSALS = [
     (dict(nodes_across=16, re=80.0, lambda_mu=7.0), {"collision": "bgk"}, "case.mach: outer"),
     (dict(tau=1.0, mach=None), {}, "case.tau: Mach number"),
     (dict(mach=0.12), {}, "case.mach: Mach number"),
+    (dict(nodes_across=16, re=80.0, lambda_mu=7.0), {}, "case.nodes_across: 16 across is too"),
     (dict(nodes_across=16, refinement=0), {}, "case.refinement:"),
     (dict(nodes_across=16, refinement=6), {}, "case.refinement:"),
     (dict(nodes_across=40, ca=1e-4), {}, "case.mach: the membrane is beyond"),
