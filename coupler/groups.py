@@ -46,8 +46,7 @@ from coupler.caseio import build, require
 from coupler.errors import CaseError
 
 __all__ = ["CrossSlotGroups", "TAU_LIMIT", "EDGE_RANGE", "STABILITY_LIMIT", "MAXWELL_MIN_STEPS",
-           "MAXWELL_ACCURACY",
-           "resolve", "expand_case", "groups_from_sections", "membrane_stability",
+           "MAXWELL_ACCURACY", "resolve", "expand_case", "groups_from_sections", "membrane_stability",
            "faxen_speed_ratio", "mean_edge", "describe", "time_origin", "is_groups_case"]
 
 SCENE = "crossslot"
@@ -425,8 +424,9 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
         raise CaseError(
             f"{tkey}: the membrane is beyond its explicit stability estimate ({what} mode k = "
             f"{el['k']:.3g}: inertial omega dt/2 = {el['inertial']:.3g} and viscous sigma dt/2 = "
-            f"{el['viscous']:.3g}, one must be <= 1; G_s = {G_s:.4g}, k_c = {k_c:.4g}); a "
-            "smaller time step (lower tau or mach) or more nodes_across lowers them")
+            f"{el['viscous']:.3g}, the smaller must be <= {STABILITY_LIMIT:g}; G_s = {G_s:.4g}, "
+            f"k_c = {k_c:.4g}); a smaller time step (lower tau or mach) or more nodes_across "
+            "lowers them")
     t_m = 0.0
     visc = None
     if g.eta > 0.0:
@@ -449,12 +449,12 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
         if t_m / steps_per_t > MAXWELL_ACCURACY:
             from flow_lbm.units import AccuracyWarning
 
-            # t_min is about proportional to U at fixed groups: a lower mach shortens t_M U/l
+            # at fixed groups t_M U/l falls with U: a lower mach (or tau) shortens it
             warnings.warn(
                 f"case.maxwell_time: t_M U/l = {t_m / steps_per_t:.3g} > {MAXWELL_ACCURACY:g}: "
                 "the Maxwell branch relaxes slowly against the flow time l/U, so the membrane "
                 "viscosity acts partly as an extra elastic spring; a lower mach (or tau) "
-                "shortens it in proportion", AccuracyWarning, stacklevel=3)
+                "shortens it", AccuracyWarning, stacklevel=3)
 
     # the geometry: arms of m layers beyond the central n x n square (FlowParticipant's formula)
     m = max(2, int(round(g.arm_length * l)))
