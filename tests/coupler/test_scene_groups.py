@@ -208,6 +208,18 @@ def test_refusals_name_the_key_before_anything_is_written(tmp_path, capsys, case
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
+def test_a_case_table_alone_makes_the_whole_scene():
+    """[case] alone: every participant's table comes from the groups ([cell] as alias too)."""
+    table = dict(scene="crossslot", re=40.0, lambda_mu=5.0, pe=100.0, mach=0.1, nodes_across=40)
+    case = case_from_dict({"case": table})
+    assert case.roles == ("flow", "membrane", "transport")
+    assert case.sections["membrane"]["mesh"]["refinement"] == 4
+    assert case.coupling.steps == case.extra["case"]["lattice"]["steps"]
+    cell = case_from_dict({"case": table, "cell": {"output_every": 5}})
+    assert cell.sections["membrane"]["G_s"] == case.sections["membrane"]["G_s"]
+    assert cell.sections["membrane"]["output_every"] == 5
+
+
 def test_coupling_steps_come_from_t_end():
     data = _paper("re40", nodes_across=40)
     data["coupling"]["steps"] = 10
