@@ -6,7 +6,9 @@ values of the wrong type with a :class:`~coupler.errors.CaseError` that names
 the key by its dotted path (``flow.tau``). Range checks live in each class's
 ``__post_init__`` and use :func:`require` so their errors name the key too.
 
-Supported field types: ``int``, ``float`` (an int is accepted), ``bool``,
+Supported field types: ``int`` (a float is accepted only when it is an exact
+integer, ``2.0``; ``2.5`` is refused, never truncated), ``float`` (an int is
+accepted; ``nan`` and ``inf`` are refused), ``bool``,
 ``str``, :class:`enum.Enum` subclasses (given by value), ``tuple[T, ...]`` and
 ``tuple[T1, T2]``, ``Optional[T]`` / ``T | None`` and nested dataclasses.
 """
@@ -16,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import json
+import math
 import tomllib
 import types
 import typing
@@ -24,7 +27,7 @@ from typing import Any
 
 from coupler.errors import CaseError
 
-__all__ = ["load_toml", "build", "require", "as_dict", "load_case"]
+__all__ = ["load_toml", "build", "require", "as_dict", "load_case", "convert", "take"]
 
 
 def load_toml(path) -> dict:
@@ -49,6 +52,23 @@ def require(condition: bool, key: str, message: str) -> None:
     """Raise ``CaseError("key: message")`` unless ``condition`` holds."""
     if not condition:
         raise CaseError(f"{key}: {message}")
+
+
+def convert(value: Any, tp, key: str):
+    """Check ``value`` against the type annotation ``tp`` and convert it (see the module
+    docstring); a wrong type raises ``CaseError("key: expected ...")``."""
+    return _convert(value, tp, key)
+
+
+def take(table: dict, name: str, tp, default, where: str):
+    """Remove ``name`` from the raw ``table`` and return it checked against ``tp``.
+
+    For the few keys an adapter reads itself before building its dataclass; ``default``
+    (returned as is) when absent. A wrong type names ``where.name``.
+    """
+    if name not in table:
+        return default
+    return _convert(table.pop(name), tp, _join(where, name))
 
 
 def _type_name(tp) -> str:
@@ -96,12 +116,16 @@ def _convert(value: Any, tp, key: str):
             raise CaseError(f"{key}: expected true or false, got {value!r}")
         return value
     if tp is int:
+        if isinstance(value, float) and math.isfinite(value) and value.is_integer():
+            return int(value)
         if isinstance(value, bool) or not isinstance(value, int):
             raise CaseError(f"{key}: expected an integer, got {value!r}")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise CaseError(f"{key}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise CaseError(f"{key}: expected a finite number, got {value!r}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):

@@ -6,6 +6,13 @@ a run that goes numerically unstable raises :class:`InstabilityError` saying
 what went wrong, where and at which step.
 """
 
+SPEED_BOUND = 0.3
+"""Largest admissible lattice speed |u| (lattice units per step, Mach |u|/c_s = 0.52 on
+D3Q19) of the blow-up checks: the flow refuses a velocity above it, the membrane a node force
+``|F_p| >= rho SPEED_BOUND`` (spread onto the fluid, it would push one lattice cell of unit mass
+past it in one step). A physical scene stays far below (the case checks keep u_max/c_s <= 0.1,
+|u| <= 0.06)."""
+
 
 class CaseError(ValueError):
     """A case file or parameter set that cannot be run; the message names the key."""

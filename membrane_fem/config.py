@@ -300,3 +300,16 @@ class MembraneCase:
 
     membrane: MembraneConfig = field(default_factory=MembraneConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
+
+    def __post_init__(self):
+        # what the scenes would refuse once running, refused here: before the output folder
+        # is touched
+        require(not (self.scene.kind == "inflation" and self.membrane.bending is not None
+                     and self.membrane.bending.k_c > 0.0), "membrane.bending",
+                "the inflation scene has no bending tangent; remove [membrane.bending] (a "
+                "sphere's bending force vanishes anyway)")
+        mc = self.membrane.mesh
+        if mc.kind == "file":
+            from .mesh import read_mesh
+
+            read_mesh(mc.file, "membrane.mesh.file", mc.scale, mc.center)

@@ -29,6 +29,14 @@ inertia tensor of the enclosed volume (:func:`inertia_ellipsoid`), the Taylor de
 and the inclination ``theta`` (radians, of the major axis to the x axis), the measures the
 capsule-in-shear literature reports.
 
+Checks: the three keys above are type-checked like the rest (a string or ``2.5`` for an integer
+names the key); with the project's flow in the case, a cell whose centre is not in the fluid or
+whose radius reaches a wall, plate, opening or half the period is refused before the run
+(``membrane.mesh.center`` / ``membrane.mesh.radius``, :meth:`flow_lbm.participant.FlowSection.
+sphere_clearance`). Every step the node forces (:meth:`Membrane.check_forces`: finite and
+``|F_p| < rho`` :data:`coupler.errors.SPEED_BOUND`) and the node velocities are checked, so a
+membrane too stiff for the explicit coupling stops as a ``membrane force`` instability.
+
 Checkpoints of a coupled run (:mod:`coupler.restart`): :meth:`Membrane.state_arrays` (positions,
 damage history and factor, viscous branch, step and time), the held diagnostics (with
 ``diagnostics_every > 1``), the first-damage record and the reference volume.
@@ -36,9 +44,11 @@ damage history and factor, viscous branch, step and time), the held diagnostics 
 
 from __future__ import annotations
 
+from typing import Optional
+
 import numpy as np
 
-from coupler.caseio import build, require
+from coupler.caseio import build, require, take
 from coupler.contract import Declaration
 from coupler.participant import Participant
 
@@ -92,20 +102,50 @@ class MembraneParticipant(Participant):
 
     def __init__(self, section: dict, case=None):
         section = dict(section)
-        self.initial_damage = section.pop("initial_damage", None)
-        self.diagnostics_every = int(section.pop("diagnostics_every", 1))
-        self.output_every = int(section.pop("output_every", 0))
+        self.initial_damage = take(section, "initial_damage", Optional[float], None, "membrane")
+        self.diagnostics_every = take(section, "diagnostics_every", int, 1, "membrane")
+        self.output_every = take(section, "output_every", int, 0, "membrane")
         require(self.output_every >= 0, "membrane.output_every", "must be >= 0")
         if self.initial_damage is not None:
-            require(isinstance(self.initial_damage, (int, float))
-                    and 0.0 <= self.initial_damage <= 1.0, "membrane.initial_damage",
+            require(0.0 <= self.initial_damage <= 1.0, "membrane.initial_damage",
                     f"must be a number in [0, 1], got {self.initial_damage!r}")
         require(self.diagnostics_every >= 1, "membrane.diagnostics_every", "must be >= 1")
         self.cfg = build(MembraneConfig, section, "membrane")
         require(self.initial_damage is None or self.cfg.damage is not None,
                 "membrane.initial_damage", "needs a [membrane.damage] table (k_p, Y_D)")
+        if case is not None and "flow" in getattr(case, "sections", {}) \
+                and case.solver("flow") == "flow":
+            self._check_fits(case.sections["flow"])
         self.membrane = None
         self._diag = None
+
+    def _extent(self):
+        """Centre and radius of the sphere that holds the initial mesh."""
+        mc = self.cfg.mesh
+        if mc.kind != "file":
+            return np.asarray(mc.center, dtype=float), float(mc.radius)
+        from .mesh import read_mesh
+
+        x, _ = read_mesh(mc.file, "membrane.mesh.file", mc.scale, mc.center)
+        c = x.mean(axis=0)
+        return c, float(np.sqrt(((x - c) ** 2).sum(axis=1)).max())
+
+    def _check_fits(self, flow_table):
+        """Refuse, before the run, a cell whose centre is not in the project flow's fluid or
+        that does not fit between its walls (:meth:`flow_lbm.participant.FlowSection.
+        sphere_clearance`): it would fail at step 0 or leave the lattice."""
+        from flow_lbm.participant import FlowSection
+
+        flow = build(FlowSection, dict(flow_table), "flow")
+        center, radius = self._extent()
+        clearance, what = flow.sphere_clearance(center)
+        c = ", ".join(f"{v:g}" for v in center)
+        require(clearance > 0.0, "membrane.mesh.center",
+                f"({c}) is not in the fluid of the {flow.scene} lattice {flow.lattice_shape} "
+                f"(beyond the nearest {what})")
+        require(radius < clearance, "membrane.mesh.radius",
+                f"a cell of radius {radius:g} at ({c}) does not fit in the {flow.scene} fluid: "
+                f"nearest is the {what}, {clearance:.3g} from its centre")
 
     def _sizes(self):
         mc = self.cfg.mesh
@@ -159,8 +199,10 @@ class MembraneParticipant(Participant):
             if self.first_damage is None and m.damage_params is not None and m.d.max() > 0:
                 self._locate_first_damage(step)
             f = m.forces()
+            m.check_forces(f, step)
             m.permeability_triangles(out=self._perm)
             return {"membrane.forces": f, "membrane.permeability": self._perm}
+        m.check_velocities(inputs["membrane.velocities"], step)
         m.move(inputs["membrane.velocities"], dt=1.0)
         if self.writer is not None and (m.step % self.output_every == 0 or m.step == self.nsteps):
             self._vel[...] = inputs["membrane.velocities"]

@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-from coupler.errors import InstabilityError
+from coupler.errors import SPEED_BOUND, InstabilityError
 
 from . import diagnostics as diag
 from .bending import bending_forces, bending_forces_numpy
@@ -43,6 +43,23 @@ def _axpy(x, v, dt):
     for i in range(x.shape[0]):
         for k in range(3):
             x[i, k] += dt * v[i, k]
+
+
+@njit(cache=True)
+def _row_scan(a):
+    """Largest squared row norm of the (N, 3) array ``a``, its row, and the first row whose
+    norm is not finite (-1: none); one pass, no allocation."""
+    m = 0.0
+    im = 0
+    bad = -1
+    for i in range(a.shape[0]):
+        s2 = a[i, 0] * a[i, 0] + a[i, 1] * a[i, 1] + a[i, 2] * a[i, 2]
+        if s2 > m:
+            m = s2
+            im = i
+        if bad < 0 and not math.isfinite(s2):
+            bad = i
+    return m, im, bad
 
 
 class MembraneRuptureError(RuntimeError):
@@ -240,6 +257,48 @@ class Membrane:
         viscous branch state frozen)."""
         self.forces(positions)
         return float(sum(self.energies.values()))
+
+    # ------------------------------------------------------------------ blow-up checks
+    def _refuse(self, a, step, what, symbol, bound, why):
+        m, im, bad = _row_scan(a)
+        if bad < 0 and m < bound * bound:
+            return math.sqrt(m)
+        p = bad if bad >= 0 else im
+        x = self.positions[p]
+        value = float(np.sqrt((np.asarray(a[p], dtype=np.float64) ** 2).sum()))
+        raise InstabilityError(what, step, f"node {p} at ({x[0]:.4g}, {x[1]:.4g}, {x[2]:.4g})",
+                               f"|{symbol}| = {value:.3g}; {why}")
+
+    def check_forces(self, forces, step: int, bound: float = SPEED_BOUND) -> float:
+        """Refuse a membrane that blows up: a non-finite node force, or one with
+        ``|F_p| >= rho bound`` (``rho = 1``; :data:`coupler.errors.SPEED_BOUND`).
+
+        Spread onto the fluid (delta weights summing to 1) such a force accelerates the
+        lattice cell of unit mass nearest to the node by up to ``|F_p|`` in one step (Guo
+        forcing, ``du = F dt / rho``), past the speed the flow admits: the explicit
+        membrane-fluid coupling is unstable (membrane too stiff for the time step). Checked
+        every step: one pass over the N nodes, before the flow receives the forces.
+
+        Returns
+        -------
+        float
+            The largest node force magnitude.
+
+        Raises
+        ------
+        InstabilityError
+            ``membrane force`` at ``step``, naming the node, its position and the force.
+        """
+        return self._refuse(forces, step, "membrane force", "F", bound,
+                            f"finite and < rho |u|_max = {bound} expected (a force that pushes "
+                            "the fluid past the speed bound in one step: the membrane is too "
+                            "stiff for the explicit coupling; lower G_s or raise flow.tau)")
+
+    def check_velocities(self, velocities, step: int, bound: float = SPEED_BOUND) -> float:
+        """Refuse non-finite node velocities or ``|u_p| >= bound`` (the flow's speed bound:
+        a node would cross the delta support in a few steps); returns the largest speed."""
+        return self._refuse(velocities, step, "membrane node velocity", "u", bound,
+                            f"finite and < {bound} expected")
 
     # ------------------------------------------------------------------ damage
     def update_damage(self, positions=None) -> int:

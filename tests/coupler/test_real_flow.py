@@ -93,7 +93,8 @@ def test_default_magic_follows_the_scene():
     assert FlowParticipant({"scene": "shear"}).cfg.resolved_magic == sheet_magic("peskin4")
     assert FlowParticipant({"scene": "periodic", "kernel": "roma3"}).cfg.resolved_magic == \
         sheet_magic("roma3")
-    assert FlowParticipant({"scene": "crossslot", "re": 10.0}).cfg.resolved_magic == 3 / 16
+    crossslot = {"scene": "crossslot", "re": 10.0, "tau": 0.53}  # Mach 0.02: a feasible case
+    assert FlowParticipant(crossslot).cfg.resolved_magic == 3 / 16
     assert FlowParticipant({"scene": "shear", "magic": 0.25}).cfg.resolved_magic == 0.25
 
 
