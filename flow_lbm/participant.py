@@ -50,12 +50,21 @@ Scenes (``[flow] scene``):
 each step is refreshed only every ``check_every`` steps (and the box around the membrane every
 step, for the interpolation), which saves a full-lattice pass per step.
 
+Before anything runs, the section refuses what cannot work: a cross-slot Mach number
+``2.09626 U / c_s`` above 0.1, an inner relaxation time ``1/2 + lambda (tau - 1/2)`` below
+0.505, a shear plate speed >= 0.1; :meth:`FlowSection.sphere_clearance` tells the membrane's
+adapter whether its cell lies in the fluid. Blow-ups (:data:`coupler.errors.SPEED_BOUND`):
+the velocity on the box around the membrane is checked every step (it is computed for the
+interpolation anyway), the whole lattice, spin-up included, every :func:`check_interval` steps
+(derived from the fastest speed; on the velocity the fused collision writes, no extra pass);
+a failure raises :class:`~coupler.errors.InstabilityError` with the step, the node and |u|.
+
 Checkpoints of a coupled run (:mod:`coupler.restart`): the solver state
 (:meth:`FlowSolver.state_arrays`: populations, time step and so the AA parity, force field,
 relaxation times per node), the velocity field last returned (it is refreshed only every
 ``check_every`` steps when unread), the box of the last spreading, the step counter, the last
-checked speed and the mass-levelling target. A restarted run skips the spin-up (the state
-replaces it).
+checked speed, the step of the next blow-up check and the mass-levelling target. A restarted
+run skips the spin-up (the state replaces it).
 """
 
 from __future__ import annotations
@@ -73,7 +82,7 @@ from numba import njit, prange
 
 from coupler.caseio import build, require
 from coupler.contract import Declaration
-from coupler.errors import CaseError, InstabilityError
+from coupler.errors import SPEED_BOUND, CaseError, InstabilityError
 from coupler.participant import Participant
 
 __all__ = ["FlowParticipant", "FlowSection", "macroscopic_velocity"]
@@ -151,8 +160,11 @@ class FlowSection:
         Folder of the cache (relative to the working directory); default
         ``build/flow-cache/`` in the repository.
     check_every : int
-        Steps between finiteness / runaway checks (|u| < 0.3) and refreshes of an unread
-        ``flow.velocity``, >= 1.
+        Steps between refreshes of an unread ``flow.velocity`` and mass levellings, and the
+        longest interval between two whole-lattice blow-up checks (|u| finite and below
+        :data:`coupler.errors.SPEED_BOUND`; they run every :func:`check_interval` steps,
+        derived from the fastest speed; the box around the membrane is checked every step),
+        >= 1.
     output_every : int
         Write velocity and density to ``<out>/flow.h5`` (+ ``flow.xdmf`` for ParaView) every
         this many steps, and at the start and the end; 0: never.
@@ -197,7 +209,8 @@ class FlowSection:
         require(self.viscosity_ratio > 0.0, "viscosity_ratio", "must be > 0")
         require(self.resolution >= 4, "resolution", "must be >= 4")
         require(self.arm_length > 0, "arm_length", "must be > 0")
-        require(self.u_mean >= 0 and self.re >= 0, "u_mean", "u_mean and re must be >= 0")
+        require(self.u_mean >= 0, "u_mean", f"must be >= 0, got {self.u_mean}")
+        require(self.re >= 0, "re", f"must be >= 0, got {self.re}")
         require(self.scene != "crossslot" or self.u_mean > 0 or self.re > 0, "u_mean",
                 "the cross-slot needs u_mean or re")
         if self.scene == "crossslot" and self.u_mean > 0 and self.re > 0:
@@ -230,6 +243,20 @@ class FlowSection:
         if self.scene == "shear":
             speed = self.shear_rate * 0.5 * (self.shape[2] - 1)
             require(speed < 0.1, "shear_rate", f"plate speed {speed:.3g} >= 0.1 (Mach limit)")
+        if self.scene == "crossslot":
+            from flow_lbm.units import CS, MACH_LIMIT, SQUARE_DUCT_PEAK_RATIO
+
+            u = self.crossslot_u_mean()
+            mach = SQUARE_DUCT_PEAK_RATIO * u / CS
+            require(mach <= MACH_LIMIT * (1 + 1e-12), "u_mean" if self.u_mean > 0 else "re",
+                    f"Mach number u_max/c_s = {mach:.3g} (u_mean = {u:.4g}, u_max = "
+                    f"{SQUARE_DUCT_PEAK_RATIO} u_mean) exceeds {MACH_LIMIT}: needs u_mean <= "
+                    f"{MACH_LIMIT * CS / SQUARE_DUCT_PEAK_RATIO:.4g} (lower re or raise tau)")
+        if self.viscosity_ratio != 1.0:
+            tau_in = 0.5 + self.viscosity_ratio * (self.tau - 0.5)
+            require(tau_in >= 0.505, "viscosity_ratio",
+                    f"{self.viscosity_ratio:g} gives the inner fluid tau = 1/2 + lambda (tau - "
+                    f"1/2) = {tau_in:.4g} < 0.505 (unstable); raise tau or viscosity_ratio")
 
     @property
     def nu(self) -> float:
@@ -248,6 +275,66 @@ class FlowSection:
             return WALL_MAGIC
 
         return sheet_magic(self.kernel)
+
+    @property
+    def lattice_shape(self) -> tuple:
+        """Lattice (nx, ny, nz): ``shape``, or that of :func:`flow_lbm.crossslot.crossslot`
+        (``(n + 2m, n, n + 2m)``, ``m = max(2, round(arm_length l))``), without building it."""
+        if self.scene != "crossslot":
+            return tuple(int(v) for v in self.shape)
+        n = self.resolution
+        m = max(2, int(round(self.arm_length * 0.5 * (n - 1 + 2 * self.wall_offset))))
+        return (n + 2 * m, n, n + 2 * m)
+
+    @property
+    def reference_speed(self) -> float:
+        """Largest speed the scene drives (lattice units): the peak ``2.09626 U`` of the
+        developed inlet profile (cross-slot), the plate speed (shear), 0 (periodic: its body
+        force sets no steady speed)."""
+        if self.scene == "crossslot":
+            from flow_lbm.units import SQUARE_DUCT_PEAK_RATIO
+
+            return SQUARE_DUCT_PEAK_RATIO * self.crossslot_u_mean()
+        if self.scene == "shear":
+            return self.shear_rate * 0.5 * (self.shape[2] - 1)
+        return 0.0
+
+    def sphere_clearance(self, center) -> tuple:
+        """Distance from ``center`` (node coordinates) to the nearest wall, plate, opening
+        or periodic image boundary of the scene's fluid, and what that boundary is.
+
+        A cell of radius ``a`` at ``center`` lies in the fluid when ``a`` is below it.
+        Cross-slot: the fluid is the union of the x and z bars ``|z - cz| < l`` or
+        ``|x - cx| < l`` with ``|y - cy| < l`` (``l`` the half width, walls ``wall_offset``
+        beyond the node rows), between the opening layers ``0`` and ``n - 1`` along x and z.
+        Shear: between the plate layers ``z = 0`` and ``nz - 1``; periodic axes: half the
+        period (a larger cell touches its own image). A negative distance: ``center`` is not
+        in the fluid.
+        """
+        shape = self.lattice_shape
+        p = [float(v) for v in center]
+        cands = []
+        if self.scene == "crossslot":
+            half = 0.5 * (self.resolution - 1 + 2 * self.wall_offset)
+            c = [(n - 1) / 2.0 for n in shape]
+            cands.append((half - abs(p[1] - c[1]), "channel wall along y"))
+            inside = abs(p[0] - c[0]) < half or abs(p[2] - c[2]) < half
+            corner = min(math.hypot(max(0.0, half - sx * (p[0] - c[0])),
+                                    max(0.0, half - sz * (p[2] - c[2])))
+                         for sx in (-1, 1) for sz in (-1, 1))
+            cands.append((corner if inside else -corner, "channel wall in x-z"))
+            for a in (0, 2):
+                cands.append((min(p[a], shape[a] - 1 - p[a]), f"opening along {'xyz'[a]}"))
+        else:
+            periodic = (True, True, self.scene != "shear")
+            for a in range(3):
+                if not 0.0 <= p[a] <= shape[a] - 1:
+                    cands.append((-1.0, f"lattice end along {'xyz'[a]}"))
+                elif periodic[a]:
+                    cands.append((0.5 * shape[a], f"half the period along {'xyz'[a]}"))
+                else:
+                    cands.append((min(p[a], shape[a] - 1 - p[a]), "plate along z"))
+        return min(cands)
 
     def crossslot_u_mean(self) -> float:
         """Mean inlet speed of the cross-slot (``u_mean``, or ``re nu / W``)."""
@@ -309,6 +396,56 @@ def _velocity_box(p0, p1, p2, p3, p4, p5, p6, p7, p8, p9, p10, p11, p12, p13, p1
                     out[0, i, j, k] = (jx + 0.5 * (bx + fx[i, j, k])) / rho
                     out[1, i, j, k] = (jy + 0.5 * (by + fy[i, j, k])) / rho
                     out[2, i, j, k] = (jz + 0.5 * (bz + fz[i, j, k])) / rho
+
+
+@njit(cache=True, parallel=True)
+def _speed_scan(u, lo0, hi0, lo1, hi1, lo2, hi2, bound, row_max, row_bad):
+    """Per x row ``i`` of the box [lo, hi) of the field ``u`` (3, nx, ny, nz): the largest
+    ``|u|^2`` into ``row_max[i]`` and the flat lattice index of the first node whose speed is
+    not finite or above ``bound`` into ``row_bad[i]`` (-1: none). One read of the box, no
+    allocation (the blow-up check, :meth:`FlowParticipant._scan`)."""
+    b2 = bound * bound
+    ny, nz = u.shape[2], u.shape[3]
+    for i in prange(lo0, hi0):
+        m = 0.0
+        bad = -1
+        for j in range(lo1, hi1):
+            for k in range(lo2, hi2):
+                s2 = u[0, i, j, k] * u[0, i, j, k] + u[1, i, j, k] * u[1, i, j, k] \
+                    + u[2, i, j, k] * u[2, i, j, k]
+                if s2 > m:
+                    m = s2
+                if bad < 0 and not s2 <= b2:  # NaN compares false
+                    bad = (i * ny + j) * nz + k
+        row_max[i] = m
+        row_bad[i] = bad
+
+
+def check_interval(speed: float, bound: float, longest: int, accel: float = 0.0) -> int:
+    """Steps until the next full-lattice blow-up check when the fastest speed is ``speed``.
+
+    Model: between two checks the fastest speed grows at most as ``u_{n+1} = g u_n + a``:
+    a disturbance is amplified by at most ``g = 1 + bound / c_s`` per step (``c_s^2 = 1/3``,
+    D3Q19; the departure from equilibrium that the collision amplifies is of relative order
+    Ma = |u|/c_s, below ``bound / c_s`` until the check fails), and a uniform body force adds
+    ``a = |F| / rho`` per step. From ``u_0 = speed`` this reaches ``bound`` after no fewer than
+
+        k = ln((bound + b) / (u_0 + b)) / ln g,   b = a / (g - 1)
+
+    steps, so a check every ``floor(k)`` steps (at least 1, at most ``longest``) sees a
+    blow-up within about one interval of its crossing the bound, while the values are finite
+    (from the bound the quadratic equilibrium still needs ~10 steps to overflow). With
+    ``bound = 0.3`` (g = 1.52): ``u_max = 0.052`` (the demo cross-slot) -> 4 steps, 0.025 (a
+    shear plate) -> 5, 0.005 -> 9; at rest without a force: ``longest``.
+    """
+    g = 1.0 + bound / math.sqrt(1.0 / 3.0)
+    b = max(accel, 0.0) / (g - 1.0)
+    u0 = max(speed, 0.0) + b
+    if not u0 > 0.0:
+        return longest
+    if speed >= bound:
+        return 1
+    return max(1, min(longest, int(math.log((bound + b) / u0) / math.log(g))))
 
 
 def _check_order():
@@ -558,6 +695,8 @@ class FlowParticipant(Participant):
         self.max_speed = 0.0
         self.spread_total = np.zeros(3)
         macroscopic_velocity(s, self.u)
+        self.max_speed = self._scan(self.u, None, 0, "flow velocity")
+        self.next_check = self._interval(self.max_speed)
         self.writer = None
         if self.cfg.output_every and context.out_dir is not None:
             from coupler.output import RunWriter, resume_run_writer
@@ -628,7 +767,7 @@ class FlowParticipant(Participant):
                and (c.background == "on" or (c.background == "auto" and n >= BACKGROUND_MIN_STEPS)))
         if not use:
             self._perturb()
-            self._step_solver(n)
+            self._spin_steps(n)
             return {"status": "off"}
         key = self.background_key()
         h = key_hash(key)
@@ -652,7 +791,7 @@ class FlowParticipant(Participant):
             print(f"flow: cached background flow {where} refused: {why}; spinning up",
                   file=sys.stderr)
         self._perturb()
-        self._step_solver(n)
+        self._spin_steps(n)
         st = s.state_arrays()
         if not np.isfinite(st["populations"]).all():
             return {**out, "status": "not saved (not finite)"}
@@ -670,6 +809,55 @@ class FlowParticipant(Participant):
         mode = s._planes_bc.mode if len(getattr(s, "_pl_inlet", ())) else np.zeros(0)
         return (len(mode) > 0 and bool(np.all((mode == 0) | (mode == 3)))
                 and getattr(s, "can_level_mass", False))
+
+    def _spin_steps(self, n):
+        """``n`` flow-only spin-up steps, the velocity checked for a blow-up (``|u| <``
+        :data:`coupler.errors.SPEED_BOUND`, finite) after every :func:`check_interval` steps
+        (from the fastest speed measured and the scene's :attr:`FlowSection.reference_speed`),
+        on the velocity the collision of the last step of each interval used (written by the
+        fused bulk kernel); the same states as one ``_step_solver(n)``."""
+        if n <= 0:
+            return
+        s = self.solver
+        u = np.zeros((3,) + self.shape)
+        macroscopic_velocity(s, u)
+        what = "flow velocity (spin-up)"
+        speed = self._scan(u, None, s.time_step, what)
+        while n > 0:
+            m = min(n, self._interval(speed))
+            # the last collision writes the velocity it used: no separate pass
+            self._step_solver(m, velocity_out=u)
+            face_velocity(s, u)
+            n -= m
+            speed = self._scan(u, None, s.time_step - 1, what)
+
+    def _interval(self, speed):
+        """:func:`check_interval` from ``speed`` or the scene's reference speed, whichever is
+        larger, with the body force's acceleration (periodic scene)."""
+        c = self.cfg
+        accel = math.sqrt(sum(f * f for f in c.body_force)) if c.scene == "periodic" else 0.0
+        return check_interval(max(speed, c.reference_speed), SPEED_BOUND, c.check_every, accel)
+
+    def _scan(self, u, box, step, what):
+        """Largest speed of ``u`` on ``box`` (None: the whole lattice); raises
+        :class:`InstabilityError` (``what``, ``step``, the first node, its speed) when a speed
+        is not finite or above :data:`coupler.errors.SPEED_BOUND`."""
+        if getattr(self, "_row_max", None) is None:
+            self._row_max = np.zeros(self.shape[0])
+            self._row_bad = np.zeros(self.shape[0], dtype=np.int64)
+        if box is None:
+            box = tuple((0, n) for n in self.shape)
+        (lo0, hi0), (lo1, hi1), (lo2, hi2) = box
+        _speed_scan(u, lo0, hi0, lo1, hi1, lo2, hi2, SPEED_BOUND, self._row_max,
+                    self._row_bad)
+        rows = self._row_bad[lo0:hi0]
+        if rows.max() >= 0:
+            flat = int(rows[int(np.argmax(rows >= 0))])
+            node = tuple(int(v) for v in np.unravel_index(flat, self.shape))
+            value = float(np.sqrt(sum(float(u[(c,) + node]) ** 2 for c in range(3))))
+            raise InstabilityError(what, step, f"node {node}",
+                                   f"|u| = {value:.4g}; finite and < {SPEED_BOUND} expected")
+        return float(np.sqrt(self._row_max[lo0:hi0].max()))
 
     def _step_solver(self, n, velocity_out=None):
         """``n`` solver steps, levelling the mass after each absolute solver step that is
@@ -773,12 +961,18 @@ class FlowParticipant(Participant):
             t0 = t1
             self._step_solver(1, velocity_out=self.u)
             face_velocity(s, self.u)  # the openings' prescribed values, as before the step
+        elif self.step_count + 1 >= self.next_check:
+            # a blow-up check: the collision writes the velocity it uses (three stores per
+            # node) for the check instead of a separate pass over the populations after it
+            self._step_solver(1, velocity_out=self.u)
+            face_velocity(s, self.u)
         else:
             self._step_solver(1)
         self.timings["lbm"] += time.perf_counter() - t0
         self.step_count += 1
-        check = self.step_count % self.cfg.check_every == 0
-        if not self.velocity_read and (check or not have_membrane):
+        refresh = self.step_count % self.cfg.check_every == 0
+        check = self.step_count >= self.next_check
+        if not self.velocity_read and (refresh or not have_membrane):
             t0 = time.perf_counter()
             macroscopic_velocity(s, self.u)
             self.timings["velocity"] += time.perf_counter() - t0
@@ -791,6 +985,8 @@ class FlowParticipant(Participant):
         out = {"flow.velocity": self.u}
         if have_membrane:
             self._interpolate(self.x)
+            # the box around the membrane, where the forcing acts, every step (computed anyway)
+            self._scan(self.u_after, self.box, step, "flow velocity (at the membrane)")
             out["membrane.velocities"] = self.un
         if "flow.inside" in self.context.plan.outputs(self.role, "step"):
             out["flow.inside"] = self.inside
@@ -818,14 +1014,11 @@ class FlowParticipant(Participant):
         self.writer.write_lattice(step, float(step), fields)
 
     def _check(self, step):
-        speed = np.sqrt((self.u ** 2).sum(axis=0))
-        m = float(speed.max())
-        if not math.isfinite(m) or m > 0.3:
-            bad = ~np.isfinite(speed) | (speed > 0.3)
-            node = tuple(int(v) for v in np.argwhere(bad)[0])
-            raise InstabilityError("flow velocity", step, f"node {node}",
-                                   f"|u| = {m:.3g} (finite and < 0.3 expected)")
-        self.max_speed = m
+        """The whole-lattice blow-up check of ``self.u``; schedules the next one
+        :func:`check_interval` steps on (from the speed found and the scene's
+        :attr:`FlowSection.reference_speed`)."""
+        self.max_speed = m = self._scan(self.u, None, step, "flow velocity")
+        self.next_check = self.step_count + self._interval(m)
 
     def diagnostics(self, step):
         return {"max_velocity": self.max_speed}
@@ -851,6 +1044,7 @@ class FlowParticipant(Participant):
             arrays["force_box"] = np.array([(b.start, b.stop) for b in self.force_box[1:]],
                                            dtype=np.int64)
         return arrays, {"step_count": self.step_count, "max_speed": float(self.max_speed),
+                        "next_check": int(self.next_check),
                         "mass_target": None if self.mass_target is None
                         else float(self.mass_target)}
 
@@ -863,5 +1057,6 @@ class FlowParticipant(Participant):
             slice(int(lo), int(hi)) for lo, hi in box)
         self.step_count = int(meta["step_count"])
         self.max_speed = float(meta["max_speed"])
+        self.next_check = int(meta.get("next_check", self.step_count + 1))
         self.contrast_box = None  # the restored tau field is not the one of the last box
         self.mass_target = meta["mass_target"]
