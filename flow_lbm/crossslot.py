@@ -41,9 +41,9 @@ __all__ = ["CrossSlot", "crossslot", "Opening", "MAX_CELL_RE", "min_stable_resol
 #: 0.0275``) 12 across held Re 50 (U/nu = 4.17) for 12000 steps, 16 across Re 68 (4.25)
 #: for 10000; the symmetry error grew (4.5: 16 across Re 72, 12 across Re 55) or the run
 #: blew up (4.75: 20 across Re 95 after 2500 steps; 5.0: 12 and 16 across at Re 80 at
-#: 1000 / 2000; 6.0: 20 across at Re 120). Halving U at tau = 0.5165 (16 across, Re 40,
-#: U/nu = 2.5) is stable where the Mach-limit U at that tau (Re 80, 5.0) is not, so the
-#: bound is on U/nu, not on tau alone (docs/validation/crossslot_stability.md).
+#: 1000 / 2000; 6.0: 20 across at Re 120). At half that U, 16 across is stable at U/nu =
+#: 2.5 (tau = 0.5165, which blows up at the Mach-limit U) and 4.0 (tau = 0.5103) and blows
+#: up at 5.0: the bound is on U/nu, not on tau alone (docs/validation/crossslot_stability.md).
 MAX_CELL_RE = 4.2
 
 

@@ -236,7 +236,8 @@ class FlowSection:
                     f"{cell * width:.4g}: the cell Reynolds number U/nu = Re/W = {cell:.3g} "
                     f"exceeds {MAX_CELL_RE}, where the cross-slot is known to blow up; use "
                     f"flow.resolution >= {min_stable_resolution(cell * width, self.wall_offset)}"
-                    f" (or flow.re <= {MAX_CELL_RE * width:.4g} at this resolution)")
+                    f" (case.nodes_across in a case given in groups) or flow.re <= "
+                    f"{MAX_CELL_RE * width:.4g} at this resolution")
         require(self.check_every >= 1, "check_every", "must be >= 1")
         require(self.output_every >= 0, "output_every", "must be >= 0")
         require(self.threads is None or self.threads >= 1, "threads", "must be >= 1")
@@ -756,8 +757,11 @@ class FlowParticipant(Participant):
 
     def _spin_up(self) -> dict:
         """Perturbation and ``spinup_steps`` flow-only steps, or the cached result of the
-        same (``flow.background``); returns what was done (``status``: "off", "loaded",
-        "saved", "not saved" or "refused ..." then spun up, with ``path`` and ``key``)."""
+        same (``flow.background``); returns what was done: ``status`` "off" (no cache),
+        "loaded", "saved", "saved (replaced: why)" (a file under this key's folder refused:
+        other key, other lattice, unreadable) or "not saved (not finite)", with the cache
+        folder ``path`` and the ``key`` hash. The cached state is the populations and the
+        time step (the force field is zero and there is no tau field during the spin-up)."""
         from coupler.checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
         from flow_lbm.background import DEFAULT_DIR, key_hash
 

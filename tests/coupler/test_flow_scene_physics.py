@@ -236,7 +236,7 @@ def test_crossslot_known_to_blow_up_is_refused_naming_the_resolution():
     FlowParticipant(_at_mach_limit(12, 50.0))
     FlowParticipant(_at_mach_limit(20, 80.0))
     with pytest.raises(CaseError, match=r"^flow\.resolution: 12 nodes across .* flow\.re = 55"
-                                        r".* use flow\.resolution >= 14 .*flow\.re <= 50\.4"):
+                                        r".* use flow\.resolution >= 14 .* or flow\.re <= 50\.4 "):
         FlowParticipant(_at_mach_limit(12, 55.0))
     with pytest.raises(CaseError, match=r"^flow\.resolution: .*>= 20 "):
         FlowParticipant(_at_mach_limit(16, 80.0))

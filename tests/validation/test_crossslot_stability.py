@@ -115,7 +115,7 @@ def test_the_stability_boundary_and_the_perturbed_spiral():
     """Just inside the refusal (12 across, Re 50, U/nu = 4.17) stable for 12000 steps;
     outside it (16 across, Re 80, 5.0) blown up; the perturbed spin-up at Re 48 reaches the
     steady spiral of the continuation sweep (op 20.7 at 12 across, Re 48, within 3 %)
-    (about 3 min)."""
+    (about 4 min on one thread)."""
     from flow_lbm.crossslot import MAX_CELL_RE
 
     inside = run_point(12, 50.0, 12000)
