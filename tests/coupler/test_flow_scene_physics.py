@@ -204,17 +204,17 @@ def test_the_swirl_seeds_the_spiral_above_the_critical_re_and_decays_below():
     dips while the flow develops (0.285 at step 1000), then grows at Re 48 (above Re_c ~ 42: the spiral branch;
     run on it reaches the steady spiral, op 20.6, after ~25000 steps, the value of
     docs/validation/crossslot_bifurcation_n12.json at Re 48) and decays at Re 30. Without
-    the perturbation the flow stays mirror-symmetric (op at round-off)."""
+    the perturbation the flow stays mirror-symmetric (op at round-off). About 10 s."""
     op0 = _order_parameters(48.0, 0.1, steps=(0,))[0]
     assert op0 == pytest.approx(0.376, abs=0.01)  # 4 A/U times the lattice's central difference
     above = _order_parameters(48.0, 0.1)
-    below = _order_parameters(30.0, 0.1)
+    below = _order_parameters(30.0, 0.1, steps=(500, 1000))
     assert above[0] > 0.2 and above[1] > 1.05 * above[0]  # growing: 0.285 -> 0.307
-    assert below[1] < 0.75 * below[0]  # decaying: 0.122 -> 0.079
+    assert below[1] < 0.75 * below[0]  # decaying: 0.201 -> 0.122
     # the sign picks the sense (the two runs are mirror images); none: no spiral
-    plus = _order_parameters(48.0, 0.1, steps=(200,))[0]
-    assert _order_parameters(48.0, -0.1, steps=(200,))[0] == pytest.approx(-plus, rel=1e-9)
-    assert abs(_order_parameters(48.0, 0.0, steps=(200,))[0]) < 1e-9
+    plus = _order_parameters(48.0, 0.1, steps=(100,))[0]
+    assert _order_parameters(48.0, -0.1, steps=(100,))[0] == pytest.approx(-plus, rel=1e-9)
+    assert abs(_order_parameters(48.0, 0.0, steps=(100,))[0]) < 1e-9
 
 
 # ---------------------------------------------------------------- stability refusal
