@@ -144,9 +144,10 @@ class FlowSection:
         the fluid at rest at the start of the spin-up
         (:meth:`flow_lbm.crossslot.CrossSlot.swirl`, deterministic), in [-0.5, 0.5]; 0 (the
         default) keeps the mirror-symmetric start, which above the critical Re (about 42)
-        converges to the unstable symmetric state; about 0.05 lets the spiral vortex grow
-        (the study's Re 80 regime). Its sign picks the spiral's sense (positive:
-        ``omega_z > 0``).
+        converges to the unstable symmetric state; 0.1 lets the spiral vortex grow (the
+        study's Re 80 regime; 12 across at Re 48 it reaches the steady spiral in about 25000
+        steps, docs/validation/crossslot_stability.md). Its sign picks the spiral's sense
+        (positive: ``omega_z > 0``).
     background : str
         Cached steady background flow of the cross-slot spin-up (:mod:`flow_lbm.background`
         layout): ``"auto"`` (default) looks the spun-up flow up under a key of the
