@@ -350,3 +350,26 @@ def test_stability_estimate_brackets_the_onset(tmp_path):
     assert 1.1 < ratio < 1.4
     with pytest.raises(ParticipantFailed, match="membrane force"):
         run_case(case, tmp_path / "unstable", progress=False)
+
+
+@pytest.mark.slow
+def test_time_origin_estimate_against_a_run(tmp_path):
+    """The Faxen-speed estimate of the step of t = 0 against the run's own diagnostics, Re 40 at
+    16 across (flow and membrane, spin-up 10 l/U): measured 249.6, estimated 234, 0.054 l/U
+    early (24 across: 370.8 against 356, 0.034 l/U); about a minute."""
+    from coupler.launch import run_case
+
+    data = _paper("re40", nodes_across=16, refinement=3)
+    for role in ("flow", "membrane"):
+        data[role]["output_every"] = 0
+    data["membrane"]["diagnostics_every"] = 1
+    del data["transport"]
+    data["flow"]["background"] = "off"
+    data["coupling"] = {"plots": False, "transport": "inprocess"}
+    case = case_from_dict(data, steps=320)
+    run_case(case, tmp_path / "run", progress=False)
+    got = time_origin(tmp_path / "run")
+    lat = case.extra["case"]["lattice"]
+    assert got["time"] is not None
+    early = (got["time"] - lat["t0_step"]) / lat["steps_per_t"]
+    assert 0.0 < early < 0.1, early
