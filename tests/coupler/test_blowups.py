@@ -81,7 +81,7 @@ def test_flow_blowup_is_stopped_at_the_bound(tmp_path):
     """A periodic box driven by a body force F = 0.01 (no walls to balance it) accelerates
     as u = F t: the check interval shrinks as the speed grows (from 6 steps at rest), so the
     run stops within two steps of |u| crossing the bound 0.3 (a fixed 100-step check saw
-    |u| = 0.9), naming the flow, the field and the node, at a finite value."""
+    |u| = 1.0 at step 99), naming the flow, the field and the node, at a finite value."""
     role, what, step, where, value = run_coupled(tmp_path, "\n".join([
         "[coupling]", "steps = 200", 'transport = "inprocess"', "plots = false",
         "[flow]", 'scene = "periodic"', "shape = [8, 8, 8]", "body_force = [0.01, 0.0, 0.0]",
