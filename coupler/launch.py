@@ -58,9 +58,12 @@ HEARTBEAT_S = "COUPLER_HEARTBEAT_S"
 """Environment variable: the shortest interval between two reports of an MPI participant in
 ``.participant.<role>.json`` (default 0.5 s; 0: after every step)."""
 
+STOP_FILE = ".stop"
+"""Written into the run folder by the launcher to ask the MPI participants to stop."""
+
 STOP_GRACE_S = 3.5
-"""In-process: how long the launcher waits for the participants to stop at the agreed step
-after a signal or the timeout (then the process ends with them)."""
+"""How long the launcher waits for the participants to stop at the agreed step (and
+checkpoint it) after a signal or the timeout; then it ends them."""
 
 WATCH_S = 0.2
 """How often a participant checks that its launcher is alive, the launcher its participants."""
@@ -248,6 +251,7 @@ def _clean_after_stop(out: Path) -> None:
             p.unlink()
     for p in out.glob(".participant.*.json*"):
         p.unlink(missing_ok=True)
+    (out / STOP_FILE).unlink(missing_ok=True)
     clean_checkpoints(out)
 
 
@@ -362,10 +366,13 @@ def _failure(out: Path) -> ParticipantFailed | None:
 
 
 def _alive(pid: int) -> bool:
-    """Whether process ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    """Whether process ``pid`` runs: not a zombie (dead, not yet reaped) and not exiting
+    (``PF_EXITING``, set as soon as a killed process starts to exit, before its files are
+    closed and its partners can notice)."""
     try:
         with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rpartition(")")[2].split()[0] not in ("Z", "X")
+            fields = fh.read().rpartition(")")[2].split()
+            return fields[0] not in ("Z", "X") and not int(fields[6]) & 0x4
     except FileNotFoundError:
         return False
     except OSError:
@@ -463,6 +470,21 @@ def _relay(stream, chunks: list, bad: list, echo: bool) -> None:
             sys.stderr.flush()
 
 
+def _stop_mpi(proc, out: Path, case, signals) -> None:
+    """Ask the participants to stop (``DIR/.stop``): they agree on a step, complete it and
+    checkpoint it (:meth:`coupler.transports.mpi.MPILink.begin_step`); end them once all
+    have, after :data:`STOP_GRACE_S` or at a second signal, whichever comes first."""
+    (out / STOP_FILE).write_text("stop\n")
+    deadline = time.monotonic() + STOP_GRACE_S
+    count = signals.count
+    while proc.poll() is None and time.monotonic() < deadline and signals.count == count:
+        states = [r.get("state") for r in _reports(out).values()]
+        if len(states) == len(case.roles) and all(s in ("stopped", "done") for s in states):
+            break
+        time.sleep(0.02)
+    _kill_run(proc, out)
+
+
 def _run_mpi(case, out, transfer, limit, capture, quiet=False, restart=False):
     cmd = mpi_command(case, out, transfer, steps=case.coupling.steps, quiet=quiet,
                       restart=restart)
@@ -471,6 +493,7 @@ def _run_mpi(case, out, transfer, limit, capture, quiet=False, restart=False):
     env[LAUNCHER_PID] = str(os.getpid())
     for p in out.glob(".participant.*.json"):
         p.unlink()
+    (out / STOP_FILE).unlink(missing_ok=True)
     info = {"transport": "mpi", "transfer": transfer}
     chunks: list[bytes] = []
     with _Signals() as signals:
@@ -485,19 +508,20 @@ def _run_mpi(case, out, transfer, limit, capture, quiet=False, restart=False):
             while proc.poll() is None:
                 if limit and time.perf_counter() - t0 > limit:
                     signals.quiet()
-                    _kill_run(proc, out)
+                    _stop_mpi(proc, out, case, signals)
                     info["wall_s"] = time.perf_counter() - t0
                     raise _stopped(out, case, limit, 1, info,
                                    _reached(out), RunTimeout) from None
                 if died is None:
-                    for role, r in _reports(out).items():
-                        if r.get("state") != "done" and not _alive(int(r["pid"])):
-                            died = (role, r)
-                            break
-                time.sleep(0.05)
+                    gone = [(role, r) for role, r in _reports(out).items()
+                            if r.get("state") not in ("done", "stopped")
+                            and not _alive(int(r["pid"]))]
+                    if gone:  # several at once: mpiexec's banner says which one was first
+                        died = gone[0] if len(gone) == 1 else False
+                time.sleep(0.005)
         except StopRequested as exc:
             signals.quiet()
-            _kill_run(proc, out)
+            _stop_mpi(proc, out, case, signals)
             info["wall_s"] = time.perf_counter() - t0
             if not quiet:
                 sys.stderr.write("\n")
@@ -513,9 +537,9 @@ def _run_mpi(case, out, transfer, limit, capture, quiet=False, restart=False):
         if failed is None:
             reports = _reports(out)
             named = [(r, rep) for r, rep in reports.items() if bad and rep.get("pid") == bad[0]]
-            if named:
+            if not died and named:
                 died = named[0]
-            if died is None:
+            if not died:
                 died = next(((r, rep) for r, rep in _reports(out).items()
                              if rep.get("state") != "done"), None)
             if died is None:
@@ -580,16 +604,20 @@ class _Report:
         self(f"step", f"completed step {done} of {self.nsteps}", done)
 
 
-def _watch_launcher():
-    """Exit this process when the launcher that started the run has gone (a daemon thread;
-    mpiexec then stops the other participants)."""
+def _watch_launcher(out: Path):
+    """A daemon thread: exit this process when the launcher that started the run has gone
+    (mpiexec then stops the other participants); when the launcher asks the run to stop
+    (``DIR/.stop``), tell the link (:data:`coupler.transports.mpi.STOP_REQUESTED`)."""
     pid = int(os.environ.get(LAUNCHER_PID, "0") or 0)
     if pid <= 0:
         return
+    from coupler.transports.mpi import STOP_REQUESTED
 
     def watch():
         while _alive(pid):
-            time.sleep(WATCH_S)
+            if not STOP_REQUESTED.is_set() and (out / STOP_FILE).exists():
+                STOP_REQUESTED.set()
+            time.sleep(WATCH_S / 2 if STOP_REQUESTED.is_set() else WATCH_S)
         os._exit(1)
 
     threading.Thread(target=watch, name="coupler-watch-launcher", daemon=True).start()
@@ -607,7 +635,7 @@ def worker_main(role: str, case_path, out_dir, steps: int | None = None,
     from mpi4py import MPI
 
     from coupler.config import load_case
-    from coupler.participant import describe_exception, run_participant
+    from coupler.participant import Interrupted, describe_exception, run_participant
     from coupler.progress import Progress
     from coupler.registry import create
     from coupler.transports.mpi import MPILink
@@ -616,7 +644,7 @@ def worker_main(role: str, case_path, out_dir, steps: int | None = None,
 
     out = Path(out_dir)
     world = MPI.COMM_WORLD
-    _watch_launcher()
+    _watch_launcher(out)
     fatal = open(out / f"fatal.{role}.txt", "w")
     faulthandler.enable(file=fatal)
     report = None
@@ -657,6 +685,11 @@ def worker_main(role: str, case_path, out_dir, steps: int | None = None,
                                                          else ""))
             finish_run(out, case, results, info)
         report("done", "done", n)
+    except Interrupted as exc:
+        # stopped at the agreed step (checkpointed): the launcher ends the run once all are
+        report("stopped", f"stopped after step {exc.step}", exc.step)
+        while True:
+            time.sleep(1.0)
     except BaseException as exc:
         msg = describe_exception(exc)
         import traceback

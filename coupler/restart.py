@@ -299,7 +299,8 @@ def prepare_restart(out_dir) -> Path:
     incomplete checkpoint sets (the outputs are repaired by each participant's
     :func:`coupler.output.resume_run_writer`)."""
     out = Path(out_dir)
-    for pattern in ("failed.*.txt", "fatal.*.txt", ".failed.*.part", ".participant.*.json*"):
+    for pattern in ("failed.*.txt", "fatal.*.txt", ".failed.*.part", ".participant.*.json*",
+                    ".stop"):
         for p in out.glob(pattern):
             p.unlink()
     shutil.rmtree(out / CHECKPOINTS / PENDING, ignore_errors=True)

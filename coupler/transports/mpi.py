@@ -24,6 +24,7 @@ calls ``COMM_WORLD.Abort``, which stops every process of the run at once.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import deque
 
@@ -44,16 +45,25 @@ MAX_POLL_S = 1e-3
 """Longest sleep between two tests of a pending receive (see :func:`wait`)."""
 
 
-def wait(request) -> None:
+STOP_REQUESTED = threading.Event()
+"""Set in a participant process when the launcher asks the run to stop (``DIR/.stop``,
+:mod:`coupler.launch`): the participants agree on one step to stop at
+(:meth:`MPILink.begin_step`)."""
+
+
+def wait(request, idle=None) -> None:
     """Complete ``request`` without spinning a core.
 
     MPICH waits by busy polling; with more participants than cores (3 on 2) a
     waiting participant would take the core of a computing one.  Testing with an
     exponentially growing sleep (10 us up to :data:`MAX_POLL_S`) frees the core
-    at the cost of at most that latency per message.
+    at the cost of at most that latency per message.  ``idle`` is called between
+    two tests.
     """
     delay = 1e-5
     while not request.Test():
+        if idle is not None:
+            idle()
         time.sleep(delay)
         delay = min(2 * delay, MAX_POLL_S)
 
@@ -103,6 +113,43 @@ class MPILink(Link):
         self.next_slot: dict[str, int] = {}
         self.pending: dict[tuple, deque] = {}
         self.buffers: dict[str, np.ndarray] = {}
+        self.stopcomm = self.world.Dup()  # the stop agreement's one collective
+        self.started: int | None = None
+        self.stop_at: int | None = None
+        self._stop_req = None
+        self._stop_mine = np.zeros(1, np.int64)
+        self._stop_max = np.zeros(1, np.int64)
+
+    def _post_stop(self, value: int) -> None:
+        self._stop_mine[0] = value
+        self._stop_req = self.stopcomm.Iallreduce(self._stop_mine, self._stop_max, op=MPI.MAX)
+
+    def _idle(self) -> None:
+        """While waiting: join the stop agreement with the step after the one under way."""
+        if self._stop_req is None and STOP_REQUESTED.is_set():
+            self._post_stop(0 if self.started is None else self.started + 1)
+
+    def _wait(self, request) -> None:
+        wait(request, self._idle)
+
+    def begin_step(self, step):
+        """Whether to start ``step``; once a stop is requested, after the agreement.
+
+        Each participant proposes, when it first sees the request, the first step it
+        has not started (at a step boundary: ``step``; while waiting inside a step: the
+        next one) and starts no step before the maximum of the proposals is known: the
+        run stops there, a step no participant has passed, and every participant can
+        complete it (its inputs come from earlier steps)."""
+        if self.stop_at is None:
+            if self._stop_req is None and STOP_REQUESTED.is_set():
+                self._post_stop(step)
+            if self._stop_req is not None:
+                wait(self._stop_req)
+                self.stop_at = int(self._stop_max[0])
+        if self.stop_at is not None and step >= self.stop_at:
+            return False
+        self.started = step
+        return True
 
     def gather_declarations(self, declaration):
         return self.world.allgather(declaration)
@@ -145,7 +192,7 @@ class MPILink(Link):
 
     def _wait_ack(self, name, reader):
         ack = np.empty(1, np.int64)
-        wait(self.world.Irecv(ack, source=self.rank_of[reader], tag=_tag(name, ACK)))
+        self._wait(self.world.Irecv(ack, source=self.rank_of[reader], tag=_tag(name, ACK)))
         self.slot_owner[(name, reader)].popleft()
 
     def _free_slot(self, name):
@@ -187,7 +234,7 @@ class MPILink(Link):
                 continue
             q = self.pending.setdefault((name, r), deque())
             while len(q) >= 2:
-                wait(q.popleft()[0])
+                self._wait(q.popleft()[0])
             buf = np.array(array, copy=True)
             q.append((self.world.Isend(buf, dest=self.rank_of[r], tag=_tag(name, DATA)), buf))
 
@@ -196,7 +243,7 @@ class MPILink(Link):
         src = self.rank_of[f.writer]
         if self.role in self.shm_readers.get(name, ()):
             notice = np.empty(2, np.int64)
-            wait(self.world.Irecv(notice, source=src, tag=_tag(name, NOTICE)))
+            self._wait(self.world.Irecv(notice, source=src, tag=_tag(name, NOTICE)))
             if notice[1] != step:
                 raise ContractError(f"{name}: {self.role} expected the write of step {step}, "
                                     f"got step {notice[1]} (routing error)")
@@ -209,7 +256,7 @@ class MPILink(Link):
         buf = self.buffers.get(name)
         if buf is None:
             buf = np.empty(self.plan.shapes[name], self.plan.dtypes[name])
-        wait(self.world.Irecv(buf, source=src, tag=_tag(name, DATA)))
+        self._wait(self.world.Irecv(buf, source=src, tag=_tag(name, DATA)))
         return buf
 
     def release(self, inputs):
@@ -222,7 +269,7 @@ class MPILink(Link):
         self.release({})
         for q in self.pending.values():
             while q:
-                wait(q.popleft()[0])
+                self._wait(q.popleft()[0])
         for name in sorted(self.windows):
             win, _ = self.windows[name]
             for r in self.shm_readers[name]:
@@ -234,7 +281,7 @@ class MPILink(Link):
 
     def gather(self, obj):
         """Gather a Python object from every participant on world rank 0 (None elsewhere)."""
-        wait(self.world.Ibarrier())
+        self._wait(self.world.Ibarrier())
         return self.world.gather(obj, root=0)
 
     def abort(self, code: int = 1) -> None:

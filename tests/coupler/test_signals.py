@@ -1,7 +1,7 @@
 """SIGINT and SIGTERM to the launcher of a real coupled run (in process and MPI): every process
 of the run stops within 5 s, the outputs are readable, summary.json says "interrupted", the
-launcher prints one line (no traceback) and exits with 128 + the signal; in process the run
-checkpoints the step it stopped at and the restart from it equals the uninterrupted run.
+launcher prints one line (no traceback) and exits with 128 + the signal; the participants
+agree on a step, checkpoint it, and the restart from it equals the uninterrupted run.
 A participant killed on its own is named in the error with its last report (``kill -9`` of
 the launcher's group: tests/coupler/test_kill.py)."""
 
@@ -64,19 +64,18 @@ def test_signal_stops_the_run_and_leaves_it_readable(tmp_path, transport, sig):
     assert f"last checkpoint at step {summary['checkpoint_step']}" in line
     runs.check_readable(out)
     assert not list(out.glob(".*.h5.*")), "spare copies left"
-    if transport == "inprocess":
-        # every participant stopped at one step and checkpointed it
-        assert summary["checkpoint_step"] == summary["reached_step"]
-        if sig == signal.SIGINT:
-            _restart_equals_uninterrupted(tmp_path, case, out, summary["checkpoint_step"])
+    # every participant stopped at one step and checkpointed it
+    assert summary["checkpoint_step"] == summary["reached_step"]
+    if sig == signal.SIGINT:
+        _restart_equals_uninterrupted(tmp_path, case, out, summary["checkpoint_step"], transport)
 
 
-def _restart_equals_uninterrupted(tmp_path, case, out, step):
+def _restart_equals_uninterrupted(tmp_path, case, out, step, transport):
     """The restart from the signal's checkpoint to ``step + 6`` equals ``step + 6`` steps in
     one go (the final checkpoint holds the in-flight fields of the step it stopped at)."""
     end = step + 6
     runs.run(case, tmp_path / "full", "inprocess", "--steps", str(end))
-    runs.run(case, out, "inprocess", "--restart", "--steps", str(end))
+    runs.run(case, out, transport, "--restart", "--steps", str(end))
     a, b = h5_datasets(tmp_path / "full"), h5_datasets(out)
     assert a.keys() == b.keys()
     for k in a:
@@ -100,7 +99,7 @@ def test_a_killed_participant_is_named_with_its_last_report(tmp_path):
     line = [ln for ln in err.splitlines() if ln.startswith("error:")]
     assert len(line) == 1 and "Traceback" not in err, err[-3000:]
     assert line[0].startswith(f"error: participant 'membrane' failed: process {pid} died "
-                              "without reporting an error"), line[0]
+                              "without reporting an error"), err
     assert "its last report: completed step" in line[0]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "failed" and summary["failed_role"] == "membrane"
