@@ -290,9 +290,10 @@ class Membrane:
             ``membrane force`` at ``step``, naming the node, its position and the force.
         """
         return self._refuse(forces, step, "membrane force", "F", bound,
-                            f"finite and < rho |u|_max = {bound} expected (a force that pushes "
-                            "the fluid past the speed bound in one step: the membrane is too "
-                            "stiff for the explicit coupling; lower G_s or raise flow.tau)")
+                            f"finite and < rho {bound} expected: spread onto the fluid it "
+                            "pushes a lattice cell past the speed bound in one step, the "
+                            "membrane is too stiff for the explicit coupling; lower G_s or "
+                            "raise flow.tau")
 
     def check_velocities(self, velocities, step: int, bound: float = SPEED_BOUND) -> float:
         """Refuse non-finite node velocities or ``|u_p| >= bound`` (the flow's speed bound:

@@ -67,3 +67,32 @@ def test_load_toml_errors(tmp_path):
     bad.write_text("[flow\ntau = 1\n")
     with pytest.raises(CaseError, match="not valid TOML"):
         load_toml(bad)
+
+
+@pytest.mark.parametrize("value, ok", [(2, 2), (2.0, 2), (2.5, None), ("2", None),
+                                       (True, None), (float("inf"), None)])
+def test_integer_keys_take_exact_integers_only(value, ok):
+    """2.0 is the integer 2; 2.5, "2", true and inf are refused naming the key, never
+    truncated."""
+    if ok is None:
+        with pytest.raises(CaseError, match=r"^steps: expected an integer, got"):
+            build(Case, {"flow": {"tau": 0.8}, "steps": value}, "")
+    else:
+        case = build(Case, {"flow": {"tau": 0.8}, "steps": value}, "")
+        assert case.steps == ok and type(case.steps) is int
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")])
+def test_non_finite_numbers_are_refused(value):
+    with pytest.raises(CaseError, match=r"^flow\.tau: expected a finite number"):
+        build(Case, {"flow": {"tau": value}}, "")
+
+
+def test_take_checks_an_adapter_key_and_removes_it():
+    from coupler.caseio import take
+
+    table = {"output_every": 3.0, "G_s": 1.0}
+    assert take(table, "output_every", int, 0, "membrane") == 3 and table == {"G_s": 1.0}
+    assert take(table, "diagnostics_every", int, 1, "membrane") == 1
+    with pytest.raises(CaseError, match=r"^membrane\.every: expected an integer, got 'x'"):
+        take({"every": "x"}, "every", int, 1, "membrane")
