@@ -77,7 +77,8 @@ def _legacy_step(s, n, conc):
             stream_collide_hybrid(*src, *dst, u0, u1, u2, s.tau, nxt, now, s._fd_mask, s.beta)
             conc.reverse()
         else:
-            stream_collide_bgk(*src, *dst, u0, u1, u2, s.tau)
+            stream_collide_bgk(*src, *dst, u0, u1, u2, s.tau, s.walls.run_ptr, s.walls.run_lo,
+                               s.walls.run_hi)
         s._src, s._dst = dst, src
     fields.total(*s._src)
 

@@ -128,6 +128,16 @@ FIELDS: dict[str, FieldSpec] = {
                   initial=True, optional=True, volume=True,
                   doc="inside flag of the cell at the lattice nodes (coupler.geometry."
                       "inside_flags of the positions the flow used this step)"),
+        FieldSpec("flow.solid", _LAT, "uint8", "flag", "flow", ("transport",), None,
+                  optional=True,
+                  doc="1 at the solid (wall) nodes of the flow's geometry, 0 at fluid nodes; "
+                      "written by scenes with solid nodes (the cross-slot), with "
+                      "flow.wall_offset"),
+        FieldSpec("flow.wall_offset", (1,), "float64", "lattice spacing", "flow",
+                  ("transport",), None, optional=True,
+                  doc="distance from the last fluid node to the straight walls next to "
+                      "flow.solid (0.5: halfway between a fluid node and its solid "
+                      "neighbour)"),
     )
 }
 
@@ -375,6 +385,7 @@ def check_declarations(declarations, scheme: Scheme | str = Scheme.SERIAL) -> Pl
                 raise ContractError(f"{name}: participant {d.role!r} must write it "
                                     f"(contract: {f.shape_text()} {f.dtype})")
     readers: dict[str, list] = {}
+    required_by: dict[str, list] = {}
     for d in decls.values():
         for name, required in d.reads.items():
             f = spec(name)
@@ -389,6 +400,8 @@ def check_declarations(declarations, scheme: Scheme | str = Scheme.SERIAL) -> Pl
                     raise ContractError(f"{name}: participant {d.role!r} requires it, but {why}")
                 continue
             readers.setdefault(name, []).append(d.role)
+            if required:
+                required_by.setdefault(name, []).append(d.role)
     shapes, dtypes = {}, {}
     for name in [n for d in decls.values() for n in d.writes]:
         f = FIELDS[name]
@@ -396,8 +409,12 @@ def check_declarations(declarations, scheme: Scheme | str = Scheme.SERIAL) -> Pl
         missing = [s for s in f.shape if isinstance(s, str) and s not in dims]
         if not missing:
             shapes[name] = tuple(s if isinstance(s, int) else dims[s][0] for s in f.shape)
-        elif name in readers:
+        elif name in required_by:
             raise ContractError(f"{name}: size {missing[0]} is not fixed by any participant")
+        else:
+            # read only optionally, and no partner fixes its size (e.g. node velocities
+            # without a membrane): not written, so not delivered
+            readers.pop(name, None)
     stages = tuple(rs for rs in SCHEMES[scheme] if rs[0] in decls)
     plan = Plan(roles=roles, scheme=scheme, stages=stages, shapes=shapes, dtypes=dtypes,
                 readers={n: tuple(r for r in ROLES if r in rs) for n, rs in readers.items()},

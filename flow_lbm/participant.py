@@ -631,6 +631,9 @@ class FlowParticipant(Participant):
                   "membrane.velocities": (("N", 3), "float64")}
         if self.cfg.viscosity_ratio != 1.0:
             writes["flow.inside"] = (self.shape, "bool")
+        if self.cfg.scene == "crossslot":  # the walls, for a transport on the same lattice
+            writes["flow.solid"] = (self.shape, "uint8")
+            writes["flow.wall_offset"] = ((1,), "float64")
         return Declaration(self.role, writes=writes, reads={
             "membrane.positions": False, "membrane.forces": False, "membrane.triangles": False})
 
@@ -723,6 +726,9 @@ class FlowParticipant(Participant):
             if self.inside is None:
                 self.inside = np.zeros(self.shape, dtype=bool)
             out["flow.inside"] = self.inside
+        if "flow.solid" in context.plan.init_outputs(self.role):
+            out["flow.solid"] = s.solid.astype(np.uint8)
+            out["flow.wall_offset"] = np.array([self.cfg.wall_offset])
         return out
 
     # ------------------------------------------------------------------ spin-up

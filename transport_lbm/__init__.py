@@ -3,7 +3,8 @@ permeable moving membrane (hybrid-regularised collision).
 
 Modules: :mod:`~transport_lbm.lattice` (D3Q7 as data), :mod:`~transport_lbm.collision`
 (fused stream-collide kernels, registry ``COLLISIONS``), :mod:`~transport_lbm.boundaries`
-(domain faces), :mod:`~transport_lbm.membrane_bc` (membrane conditions ``link_flux`` and
+(domain faces), :mod:`~transport_lbm.walls` (solid nodes: fluid runs, halfway bounce-back at
+the wall links), :mod:`~transport_lbm.membrane_bc` (membrane conditions ``link_flux`` and
 ``gradient``, registry ``MEMBRANE_SCHEMES``; refill),
 :mod:`~transport_lbm.fields` (moments, reductions), :mod:`~transport_lbm.solver`
 (:class:`~transport_lbm.solver.TransportSolver`), :mod:`~transport_lbm.stability` (von Neumann

@@ -8,6 +8,12 @@ study, Appendix A): ``g_i^eq = w_i c (1 + c_i . u / c_s^2)`` with ``c_s^2 = 1/4`
 
 Because every moving weight is 1/8 and ``1/(8 c_s^2) = 1/2``, a population rebuilt from
 ``c`` and a first moment ``m`` is ``g_{+-a} = c/8 +- m_a/2``, ``g_0 = c/4``.
+
+The registered kernels walk the fluid runs of each ``(i, j)`` row (``run_ptr, run_lo, run_hi``
+of :class:`transport_lbm.walls.WallGeometry`: one run ``[1, nz]`` per row without solids), so
+solid nodes are never computed and keep the 0 they hold; the populations a fluid node pulls
+from a solid neighbour were set by the halfway bounce-back (:func:`transport_lbm.walls.
+bounce_back`) before the kernel.
 """
 
 from __future__ import annotations
@@ -25,8 +31,9 @@ CS2 = 0.25
 
 
 @njit(parallel=True, cache=True)
-def stream_collide_bgk(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, ux, uy, uz, tau):
-    """Pull-stream and BGK-collide every interior node.
+def stream_collide_bgk(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, ux, uy, uz, tau,
+                       run_ptr, run_lo, run_hi):
+    """Pull-stream and BGK-collide every fluid node (the interior nodes of the fluid runs).
 
     ``g*_i = g_i - (1/tau) (g_i - g_i^eq)`` (reference study eq. 27; Chopard et al.,
     Comput. Phys. Commun. 180, 2009).
@@ -41,33 +48,41 @@ def stream_collide_bgk(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, u
         Velocity components.
     tau : ndarray (nx, ny, nz)
         Relaxation time per node.
+    run_ptr, run_lo, run_hi : int64 ndarray
+        Fluid runs (module docstring): row ``r = (i - 1) ny + j - 1`` has the padded ``k``
+        ranges ``[run_lo[q], run_hi[q])`` for ``q`` in ``[run_ptr[r], run_ptr[r + 1])``.
     """
     nx = f0.shape[0] - 2
     ny = f0.shape[1] - 2
-    nz = f0.shape[2] - 2
     for i in prange(1, nx + 1):
         for j in range(1, ny + 1):
-            for k in range(1, nz + 1):
-                a0 = f0[i, j, k]
-                a1 = f1[i - 1, j, k]
-                a2 = f2[i + 1, j, k]
-                a3 = f3[i, j - 1, k]
-                a4 = f4[i, j + 1, k]
-                a5 = f5[i, j, k - 1]
-                a6 = f6[i, j, k + 1]
-                c = a0 + a1 + a2 + a3 + a4 + a5 + a6
-                om = 1.0 / tau[i - 1, j - 1, k - 1]
-                e = 0.125 * c
-                hx = 0.5 * c * ux[i - 1, j - 1, k - 1]
-                hy = 0.5 * c * uy[i - 1, j - 1, k - 1]
-                hz = 0.5 * c * uz[i - 1, j - 1, k - 1]
-                g0[i, j, k] = a0 - om * (a0 - 0.25 * c)
-                g1[i, j, k] = a1 - om * (a1 - e - hx)
-                g2[i, j, k] = a2 - om * (a2 - e + hx)
-                g3[i, j, k] = a3 - om * (a3 - e - hy)
-                g4[i, j, k] = a4 - om * (a4 - e + hy)
-                g5[i, j, k] = a5 - om * (a5 - e - hz)
-                g6[i, j, k] = a6 - om * (a6 - e + hz)
+            r = (i - 1) * ny + j - 1
+            for q in range(run_ptr[r], run_ptr[r + 1]):
+                # written as lo + kk with lo = max(., 1): range(lo, hi) does not vectorise
+                # (measured 3x slower)
+                lo = max(run_lo[q], 1)
+                for kk in range(run_hi[q] - lo):
+                    k = lo + kk
+                    a0 = f0[i, j, k]
+                    a1 = f1[i - 1, j, k]
+                    a2 = f2[i + 1, j, k]
+                    a3 = f3[i, j - 1, k]
+                    a4 = f4[i, j + 1, k]
+                    a5 = f5[i, j, k - 1]
+                    a6 = f6[i, j, k + 1]
+                    c = a0 + a1 + a2 + a3 + a4 + a5 + a6
+                    om = 1.0 / tau[i - 1, j - 1, k - 1]
+                    e = 0.125 * c
+                    hx = 0.5 * c * ux[i - 1, j - 1, k - 1]
+                    hy = 0.5 * c * uy[i - 1, j - 1, k - 1]
+                    hz = 0.5 * c * uz[i - 1, j - 1, k - 1]
+                    g0[i, j, k] = a0 - om * (a0 - 0.25 * c)
+                    g1[i, j, k] = a1 - om * (a1 - e - hx)
+                    g2[i, j, k] = a2 - om * (a2 - e + hx)
+                    g3[i, j, k] = a3 - om * (a3 - e - hy)
+                    g4[i, j, k] = a4 - om * (a4 - e + hy)
+                    g5[i, j, k] = a5 - om * (a5 - e - hz)
+                    g6[i, j, k] = a6 - om * (a6 - e + hz)
 
 
 @njit(parallel=True, cache=True)
@@ -178,15 +193,23 @@ def stream_collide_hybrid(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6
 
 
 @njit(cache=True)
-def _pull_slice(f0, f1, f2, f3, f4, f5, f6, m, buf, per_y, per_z):
-    """``buf[j, k] = c(t+1)`` of x-slice ``m`` (pull of the post-collision populations, same
-    summation order as :func:`pull_density`), with the y/z halo of :func:`fill_scalar_halo`."""
+def _pull_slice(f0, f1, f2, f3, f4, f5, f6, m, buf, per_y, per_z, run_ptr, run_lo, run_hi):
+    """``buf[j, k] = c(t+1)`` of x-slice ``m`` at its fluid nodes (pull of the post-collision
+    populations, same summation order as :func:`pull_density`), with the y/z halo of
+    :func:`fill_scalar_halo`. Solid entries keep what they held (finite: values of other
+    slices, or the initial 0); only nodes with ``fd_mask = 0`` have solid neighbours."""
     ny = f0.shape[1] - 2
     nz = f0.shape[2] - 2
     for j in range(1, ny + 1):
-        for k in range(1, nz + 1):
-            buf[j, k] = (f0[m, j, k] + f1[m - 1, j, k] + f2[m + 1, j, k] + f3[m, j - 1, k]
-                         + f4[m, j + 1, k] + f5[m, j, k - 1] + f6[m, j, k + 1])
+        r = (m - 1) * ny + j - 1
+        for q in range(run_ptr[r], run_ptr[r + 1]):
+            # written as lo + kk with lo = max(., 1): range(lo, hi) does not vectorise
+            # (measured 3x slower)
+            lo = max(run_lo[q], 1)
+            for kk in range(run_hi[q] - lo):
+                k = lo + kk
+                buf[j, k] = (f0[m, j, k] + f1[m - 1, j, k] + f2[m + 1, j, k] + f3[m, j - 1, k]
+                             + f4[m, j + 1, k] + f5[m, j, k - 1] + f6[m, j, k + 1])
     for k in range(1, nz + 1):
         buf[0, k] = buf[ny, k] if per_y else buf[1, k]
         buf[ny + 1, k] = buf[1, k] if per_y else buf[ny, k]
@@ -197,7 +220,7 @@ def _pull_slice(f0, f1, f2, f3, f4, f5, f6, m, buf, per_y, per_z):
 
 @njit(parallel=True, cache=True)
 def stream_collide_hybrid_fused(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, ux, uy,
-                                uz, tau, fd_mask, beta, periodic, ring):
+                                uz, tau, fd_mask, beta, periodic, ring, run_ptr, run_lo, run_hi):
     """:func:`stream_collide_hybrid` with the concentration pull fused in: same equations
     (Zhang et al. hybrid regularisation, reference study App. A eqs. 30-33), same arithmetic
     (bitwise-identical results given the same ``c(t)``), one pass over the populations instead
@@ -222,6 +245,8 @@ def stream_collide_hybrid_fused(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, 
         Periodic axes.
     ring : ndarray (nchunks, 3, ny + 2, nz + 2)
         Work buffer (same dtype as the populations).
+    run_ptr, run_lo, run_hi : int64 ndarray
+        Fluid runs, as in :func:`stream_collide_bgk`: only fluid nodes are pulled and collided.
     """
     nx = f0.shape[0] - 2
     ny = f0.shape[1] - 2
@@ -241,43 +266,51 @@ def stream_collide_hybrid_fused(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, 
             mm = m
             if m == 0:
                 mm = nx if per_x else 1
-            _pull_slice(f0, f1, f2, f3, f4, f5, f6, mm, buf[m % 3], per_y, per_z)
+            _pull_slice(f0, f1, f2, f3, f4, f5, f6, mm, buf[m % 3], per_y, per_z, run_ptr,
+                        run_lo, run_hi)
         for i in range(i0, i1 + 1):
             m = i + 1
             mm = m
             if m == nx + 1:
                 mm = 1 if per_x else nx
-            _pull_slice(f0, f1, f2, f3, f4, f5, f6, mm, buf[m % 3], per_y, per_z)
+            _pull_slice(f0, f1, f2, f3, f4, f5, f6, mm, buf[m % 3], per_y, per_z, run_ptr,
+                        run_lo, run_hi)
             cm = buf[(i - 1) % 3]
             c0 = buf[i % 3]
             cp = buf[(i + 1) % 3]
             for j in range(1, ny + 1):
-                for k in range(1, nz + 1):
-                    a1 = f1[i - 1, j, k]
-                    a2 = f2[i + 1, j, k]
-                    a3 = f3[i, j - 1, k]
-                    a4 = f4[i, j + 1, k]
-                    a5 = f5[i, j, k - 1]
-                    a6 = f6[i, j, k + 1]
-                    c = c0[j, k]
-                    cprev = (f0[i, j, k] + f1[i, j, k] + f2[i, j, k] + f3[i, j, k] + f4[i, j, k]
-                             + f5[i, j, k] + f6[i, j, k])
-                    t = tau[i - 1, j - 1, k - 1]
-                    ux_ = ux[i - 1, j - 1, k - 1]
-                    uy_ = uy[i - 1, j - 1, k - 1]
-                    uz_ = uz[i - 1, j - 1, k - 1]
-                    bl = 1.0 - (1.0 - beta) * fd_mask[i - 1, j - 1, k - 1]
-                    e, mx, my, mz = _hybrid_moment(
-                        a1, a2, a3, a4, a5, a6, c, cprev, t, ux_, uy_, uz_, bl,
-                        cp[j, k] - cm[j, k], c0[j + 1, k] - c0[j - 1, k],
-                        c0[j, k + 1] - c0[j, k - 1])
-                    g0[i, j, k] = 0.25 * c
-                    g1[i, j, k] = e + mx
-                    g2[i, j, k] = e - mx
-                    g3[i, j, k] = e + my
-                    g4[i, j, k] = e - my
-                    g5[i, j, k] = e + mz
-                    g6[i, j, k] = e - mz
+                r = (i - 1) * ny + j - 1
+                for q in range(run_ptr[r], run_ptr[r + 1]):
+                    # written as lo + kk with lo = max(., 1): range(lo, hi) does not vectorise
+                    # (measured 3x slower)
+                    lo = max(run_lo[q], 1)
+                    for kk in range(run_hi[q] - lo):
+                        k = lo + kk
+                        a1 = f1[i - 1, j, k]
+                        a2 = f2[i + 1, j, k]
+                        a3 = f3[i, j - 1, k]
+                        a4 = f4[i, j + 1, k]
+                        a5 = f5[i, j, k - 1]
+                        a6 = f6[i, j, k + 1]
+                        c = c0[j, k]
+                        cprev = (f0[i, j, k] + f1[i, j, k] + f2[i, j, k] + f3[i, j, k]
+                                 + f4[i, j, k] + f5[i, j, k] + f6[i, j, k])
+                        t = tau[i - 1, j - 1, k - 1]
+                        ux_ = ux[i - 1, j - 1, k - 1]
+                        uy_ = uy[i - 1, j - 1, k - 1]
+                        uz_ = uz[i - 1, j - 1, k - 1]
+                        bl = 1.0 - (1.0 - beta) * fd_mask[i - 1, j - 1, k - 1]
+                        e, mx, my, mz = _hybrid_moment(
+                            a1, a2, a3, a4, a5, a6, c, cprev, t, ux_, uy_, uz_, bl,
+                            cp[j, k] - cm[j, k], c0[j + 1, k] - c0[j - 1, k],
+                            c0[j, k + 1] - c0[j, k - 1])
+                        g0[i, j, k] = 0.25 * c
+                        g1[i, j, k] = e + mx
+                        g2[i, j, k] = e - mx
+                        g3[i, j, k] = e + my
+                        g4[i, j, k] = e - my
+                        g5[i, j, k] = e + mz
+                        g6[i, j, k] = e - mz
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ Tables (all lattice units; see cases/transport_*.toml)::
     [initial]   kind = "uniform" | "inside_outside" | "gaussian", ...
     [velocity]  kind = "none" | "uniform" | "shear" | "file", ...
     [membrane]  kind = "sphere" | "file", ...        (absent: no membrane)
+    [geometry]  kind = "none" | "duct" | "crossslot", wall, resolution, arm_nodes   (solid walls)
     [run]       steps, output_every, diagnostics_every, checkpoint_every
 """
 
@@ -22,7 +23,7 @@ from transport_lbm.collision import COLLISIONS
 from transport_lbm.membrane_bc import MEMBRANE_SCHEMES
 
 __all__ = ["Face", "Boundaries", "Lattice", "Transport", "Initial", "Velocity", "Membrane", "Run",
-           "TransportCase", "load_transport_case"]
+           "Geometry", "TransportCase", "load_transport_case"]
 
 
 @dataclass(frozen=True)
@@ -263,6 +264,48 @@ class Run:
 
 
 @dataclass(frozen=True)
+class Geometry:
+    """Solid walls inside the lattice (halfway bounce-back, transport_lbm.walls).
+
+    Attributes
+    ----------
+    kind : str
+        ``none`` (no solid node), ``duct`` (a square duct along x: the outermost ``wall`` node
+        layers of y and z are solid) or ``crossslot`` (the cross-slot box of
+        flow_lbm.crossslot with halfway walls: inlet arms along x, outlet arms along z, the
+        four corner blocks solid; the lattice must be ``(n + 2m, n, n + 2m)``).
+    wall : int
+        Duct: solid node layers on each side (>= 1).
+    resolution : int
+        Cross-slot: fluid nodes ``n`` across an arm.
+    arm_nodes : int
+        Cross-slot: node layers ``m`` of each arm beyond the central square.
+    """
+
+    kind: str = "none"
+    wall: int = 1
+    resolution: int = 0
+    arm_nodes: int = 0
+
+    def __post_init__(self):
+        require(self.kind in ("none", "duct", "crossslot"), "kind",
+                f"{self.kind!r} is not none, duct or crossslot")
+        require(self.wall >= 1, "wall", f"must be >= 1, got {self.wall}")
+        require(self.kind != "crossslot" or (self.resolution >= 2 and self.arm_nodes >= 1),
+                "resolution", "the crossslot needs resolution >= 2 and arm_nodes >= 1")
+
+    def solid(self, shape):
+        """Solid flags (nx, ny, nz) bool, or None for ``none``."""
+        from transport_lbm.walls import crossslot_solid, duct_solid
+
+        if self.kind == "duct":
+            return duct_solid(shape, self.wall)
+        if self.kind == "crossslot":
+            return crossslot_solid(self.resolution, self.arm_nodes)
+        return None
+
+
+@dataclass(frozen=True)
 class TransportCase:
     """A stand-alone transport case."""
 
@@ -272,12 +315,32 @@ class TransportCase:
     initial: Initial = field(default_factory=Initial)
     velocity: Velocity = field(default_factory=Velocity)
     membrane: Optional[Membrane] = None
+    geometry: Geometry = field(default_factory=Geometry)
 
     def __post_init__(self):
         require(self.initial.kind != "inside_outside" or self.membrane is not None, "initial.kind",
                 "inside_outside needs a [membrane]")
         require(self.velocity.kind != "uniform" or max(abs(v) for v in self.velocity.value) <= 0.25,
                 "velocity.value", "|u| > 1/4 makes the D3Q7 equilibrium negative")
+        shape = tuple(self.lattice.shape)
+        m = self.membrane
+        if m is not None and m.kind == "sphere":
+            centre = [0.5 * (n - 1) for n in shape] if m.centre is None else list(m.centre)
+            require(len(centre) == 3, "membrane.centre", f"needs 3 coordinates, got {centre}")
+            for a, (c, n) in enumerate(zip(centre, shape)):
+                require(c - m.radius >= 0 and c + m.radius <= n - 1, "membrane.radius",
+                        f"a sphere of radius {m.radius:g} around {tuple(centre)} does not fit in "
+                        f"the box: along {'xyz'[a]} it spans [{c - m.radius:g}, {c + m.radius:g}], "
+                        f"the lattice [0, {n - 1}]")
+        g = self.geometry
+        if g.kind == "duct":
+            require(2 * g.wall < min(shape[1], shape[2]), "geometry.wall",
+                    f"{g.wall} solid layers on each side leave no fluid in {shape}")
+        elif g.kind == "crossslot":
+            want = (g.resolution + 2 * g.arm_nodes, g.resolution, g.resolution + 2 * g.arm_nodes)
+            require(shape == want, "geometry.resolution",
+                    f"a cross-slot of {g.resolution} across with {g.arm_nodes} arm nodes needs "
+                    f"lattice.shape = {list(want)}, got {list(shape)}")
 
 
 def load_transport_case(path) -> TransportCase:

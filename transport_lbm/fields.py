@@ -7,7 +7,7 @@ import numpy as np
 from numba import njit, prange
 
 __all__ = ["concentration_into", "total", "masked_sum", "set_equilibrium", "clamp_outside",
-           "rest_plane_sum",
+           "rest_plane_sum", "rest_plane_absmax",
            "first_nonfinite", "max_abs"]
 
 
@@ -122,6 +122,46 @@ def rest_plane_sum(f0):
                 r += f0[i, j, k]
         s += r
     return s
+
+
+@njit(parallel=True, cache=True)
+def rest_plane_absmax(f0, part):
+    """``max |g*_0|`` over the interior (parallel over x; NaN if any entry is NaN): the bound
+    probe of a step (every kernel writes ``g*_0`` from ``c``, which sums all pulled
+    populations, so a population that grows anywhere shows here within one step).
+
+    Parameters
+    ----------
+    f0 : ndarray (nx + 2, ny + 2, nz + 2)
+    part : float64 ndarray (nx,)
+        Work array (one partial maximum per x-slice).
+
+    Returns
+    -------
+    float
+    """
+    nx = f0.shape[0] - 2
+    ny = f0.shape[1] - 2
+    nz = f0.shape[2] - 2
+    for i in prange(1, nx + 1):
+        r = 0.0
+        for j in range(1, ny + 1):
+            for k in range(1, nz + 1):
+                a = abs(f0[i, j, k])
+                if a > r or a != a:
+                    r = a
+                    if a != a:
+                        break
+            if r != r:
+                break
+        part[i - 1] = r
+    m = 0.0
+    for i in range(nx):
+        if part[i] > m or part[i] != part[i]:
+            m = part[i]
+            if m != m:
+                break
+    return m
 
 
 @njit(cache=True)

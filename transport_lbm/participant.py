@@ -8,10 +8,18 @@ side), then one D3Q7 step. In the ``serial`` scheme these are the values of the 
 moved membrane, the new velocity); in ``concurrent`` those of the previous step.
 
 Without a membrane in the scene the transport is a passive scalar in the flow. The lattice is the
-flow's (its shape is taken from ``flow.velocity``). The transport writes no interface field.
+flow's (its shape is taken from ``flow.velocity``). Where the flow has walls it writes the
+once-fields ``flow.solid`` (uint8 flags) and ``flow.wall_offset``: the transport then keeps the
+solid nodes empty and bounces its populations back at the wall links (zero flux,
+:mod:`transport_lbm.walls`; walls must be halfway, ``wall_offset = 0.5``), and its face
+boundaries act only on the fluid nodes of each face (the openings of a cross-slot). The
+transport writes no interface field.
 
 Diagnostics: ``c_inside`` (volume-averaged concentration inside the membrane, c-bar),
-``solute_inside``, ``total_solute``, ``membrane_flux`` (solute moved inwards in the step).
+``solute_inside``, ``total_solute``, ``membrane_flux`` (solute moved inwards in the step); with
+walls ``solute_in_solid_max`` (the most solute in a solid node next to the fluid, the only
+solid nodes a step writes; 0 by construction; the summary has its largest value over the run
+and the final value over every solid node).
 
 Checkpoints of a coupled run (:mod:`coupler.restart`): the populations with their halos, the
 counters, the last membrane flux and what the next membrane placement starts from (positions,
@@ -29,6 +37,7 @@ import numpy as np
 
 from coupler.caseio import build, require
 from coupler.contract import Declaration
+from coupler.errors import CaseError
 from coupler.participant import Participant
 
 from .config import Boundaries
@@ -90,24 +99,42 @@ class TransportParticipant(Participant):
 
     def __init__(self, section: dict, case=None):
         self.cfg = build(TransportSection, dict(section), "transport")
+        flow = (getattr(case, "sections", None) or {}).get("flow")
+        if isinstance(flow, dict) and isinstance(flow.get("wall_offset"), (int, float)):
+            # the refusal of initialize (from the flow's flow.wall_offset), made here too so
+            # that it comes before anything is created or deleted
+            from .walls import check_wall_offset
+
+            check_wall_offset(flow["wall_offset"])
         self.solver = None
         self.timings = {"geometry": 0.0, "step": 0.0}
 
     def declare(self):
         return Declaration(self.role, writes={}, reads={
-            "flow.velocity": True, "flow.inside": False, "membrane.positions": False,
+            "flow.velocity": True, "flow.inside": False, "flow.solid": False,
+            "flow.wall_offset": False, "membrane.positions": False,
             "membrane.permeability": False, "membrane.triangles": False,
             "membrane.velocities": False})
 
     def initialize(self, context, inputs):
         from .solver import TransportSolver
 
+        from .walls import check_wall_offset
+
         c = self.cfg
         shape = tuple(context.plan.shapes["flow.velocity"][1:])
+        solid = None
+        if "flow.solid" in inputs:
+            if "flow.wall_offset" not in inputs:
+                raise CaseError("flow.wall_offset: the flow gives its solid nodes but not where "
+                                "its walls are; the transport needs both")
+            check_wall_offset(float(np.asarray(inputs["flow.wall_offset"]).reshape(-1)[0]))
+            solid = np.asarray(inputs["flow.solid"]) != 0
         self.solver = s = TransportSolver(
             shape, c.diffusivity, c.diffusivity_inside, collision=c.collision, beta=c.beta,
             boundaries=c.boundaries.as_solver_dict(), dtype=np.dtype(c.precision),
-            reservoir=c.reservoir)
+            reservoir=c.reservoir, solid=solid)
+        self.solid_max = 0.0
         s.set_velocity(inputs["flow.velocity"])
         self.triangles = None
         if "membrane.triangles" in inputs:
@@ -158,6 +185,9 @@ class TransportParticipant(Participant):
     def diagnostics(self, step):
         s = self.solver
         out = {"total_solute": s.total_solute()}
+        if s.solid is not None:
+            out["solute_in_solid_max"] = m = s.solute_in_solid_max(full=False)
+            self.solid_max = max(self.solid_max, m)
         if self.triangles is not None:
             out.update(c_inside=s.mean_inside(), solute_inside=s.solute_inside(),
                        membrane_flux=s.membrane_flux(), inside_nodes=float(s.flags.sum()))
@@ -168,14 +198,18 @@ class TransportParticipant(Participant):
             self.writer.close()
         s = self.solver
         out = {"total_solute": s.total_solute(), "total_solute0": self.total0}
+        if s.solid is not None:
+            out["solute_in_solid_max"] = max(self.solid_max, s.solute_in_solid_max())
         if self.triangles is not None:
             out["c_inside"] = s.mean_inside()
         out.update({f"time_{k}_s": v for k, v in self.timings.items()})
         return out
 
     def checkpoint_state(self):
-        return self.solver.checkpoint_arrays(), {"total_solute0": self.total0}
+        return self.solver.checkpoint_arrays(), {"total_solute0": self.total0,
+                                                 "solute_in_solid_max": self.solid_max}
 
     def restore_state(self, arrays, meta):
         self.solver.load_checkpoint_arrays(arrays, self.triangles)
         self.total0 = float(meta["total_solute0"])
+        self.solid_max = float(meta.get("solute_in_solid_max", 0.0))

@@ -118,7 +118,7 @@ def build_scene(case: TransportCase) -> Scene:
                              collision=t.collision, beta=t.beta,
                              boundaries=t.boundaries.as_solver_dict(),
                              dtype=np.dtype(case.lattice.dtype), membrane=t.membrane_scheme,
-                             reservoir=t.reservoir)
+                             reservoir=t.reservoir, solid=case.geometry.solid(case.lattice.shape))
     u = prescribed_velocity(case)
     solver.set_velocity(u)
     _warn_if_unstable(case, float(np.sqrt((u**2).sum(axis=0)).max()))
@@ -162,6 +162,8 @@ def _warn_if_unstable(case: TransportCase, umax: float) -> None:
 
 def _diagnostics(solver: TransportSolver) -> dict:
     d = {"total_solute": solver.total_solute()}
+    if solver.solid is not None:
+        d["solute_in_solid_max"] = solver.solute_in_solid_max()
     if solver.positions is not None:
         d["cbar_inside"] = solver.mean_inside()
         d["solute_inside"] = solver.solute_inside()
@@ -240,6 +242,8 @@ def run_scene(scene: Scene, out_dir, restart: bool = False, progress: bool = Tru
         "mlups": nodes * (solver.step_count - first) / wall / 1e6 if wall > 0 else 0.0,
         "case": as_dict(case),
     }
+    if solver.solid is not None:
+        summary["solute_in_solid_max"] = solver.solute_in_solid_max()
     if source is not None:
         summary["cbar_inside"] = solver.mean_inside()
         summary["inside_nodes"] = int(solver.flags.sum())

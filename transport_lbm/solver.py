@@ -4,11 +4,14 @@ arrays and calls the kernels in order.
 
 One step (state: post-collision populations at t):
 
-1. fill the domain-face halos (:mod:`transport_lbm.boundaries`);
-2. rewrite the populations pulled across the membrane (:mod:`transport_lbm.membrane_bc`);
-3. pull-stream and collide (:mod:`transport_lbm.collision`; the hybrid kernel pulls the
-   concentration ``c(t+1)`` for its finite differences one x-slice ahead, in the same pass);
-4. optionally reset the outside to a reservoir concentration.
+1. with solid nodes: halfway bounce-back at the wall links (:mod:`transport_lbm.walls`, one
+   loop over the compact link list);
+2. fill the domain-face halos (:mod:`transport_lbm.boundaries`);
+3. rewrite the populations pulled across the membrane (:mod:`transport_lbm.membrane_bc`);
+4. pull-stream and collide over the fluid runs only (:mod:`transport_lbm.collision`; the hybrid
+   kernel pulls the concentration ``c(t+1)`` for its finite differences one x-slice ahead, in
+   the same pass); solid nodes are never computed and hold 0;
+5. optionally reset the outside to a reservoir concentration.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from transport_lbm.collision import COLLISIONS
 from transport_lbm.lattice import D3Q7
 from transport_lbm.membrane_bc import MEMBRANE_SCHEMES, link_coefficients, link_wall_velocity, refill_flipped
 from transport_lbm.storage import allocate_planes
+from transport_lbm.walls import bounce_back, nodes_abs_max, solid_abs_max, wall_geometry
 
 __all__ = ["TransportSolver", "tau_from_diffusivity"]
 
@@ -68,14 +72,22 @@ class TransportSolver:
         numba threads for the step kernels. Default: 1 below ``SMALL_DOMAIN`` nodes (where waking
         a second thread for each of the few kernels of a step costs more than it saves: 4x
         measured for 24^3 on a busy 2-core machine), numba's default otherwise.
+    solid : ndarray of bool (nx, ny, nz), optional
+        Solid nodes (walls): no solute in them (exactly 0, never computed), zero flux through
+        the walls, halfway between a fluid node and its solid neighbour (halfway bounce-back,
+        :mod:`transport_lbm.walls`). Face boundaries act only on the fluid nodes of a face
+        (in a cross-slot box, the inlet and outlet openings).
     """
 
     SMALL_DOMAIN = 200_000
+    #: The blow-up check stops a run whose ``|c|`` passes this factor times the largest initial
+    #: or boundary concentration (:meth:`_set_bound`).
+    BOUND_FACTOR = 10.0
 
     def __init__(self, shape, diffusivity: float, diffusivity_inside: float | None = None, *,
                  collision: str = "hybrid", beta: float = 0.95, boundaries: dict | None = None,
                  dtype=np.float64, membrane: str = "link_flux", reservoir: float | None = None,
-                 check_interval: int = 100, threads: int | None = None):
+                 check_interval: int = 100, threads: int | None = None, solid=None):
         self.shape = tuple(int(n) for n in shape)
         if len(self.shape) != 3 or min(self.shape) < 2:
             raise CaseError(f"shape: need three sizes >= 2, got {shape}")
@@ -102,6 +114,8 @@ class TransportSolver:
         self.threads = (int(threads) if threads is not None
                         else (1 if nodes < self.SMALL_DOMAIN else numba.config.NUMBA_NUM_THREADS))
         self._set_boundaries(boundaries or {})
+        self.walls = wall_geometry(self.shape, solid, self._periodic)
+        self.solid = self.walls.solid
 
         nx, ny, nz = self.shape
         self._src = allocate_planes(self.shape, 7, self.dtype)
@@ -110,6 +124,9 @@ class TransportSolver:
         self._velocity_calls = 0
         self.tau = np.full(self.shape, tau_from_diffusivity(self.d_out), dtype=self.dtype)
         self.flags = np.zeros(self.shape, dtype=np.bool_)
+        self._keep = self._keep_of = None
+        self._bound = np.inf
+        self._probe = np.zeros(nx)
         self._fd_mask = np.ones(self.shape, dtype=np.uint8)
         if self.scheme.needs_density:
             # per-thread three-slice ring of c(t+1) for the fused hybrid kernel
@@ -166,6 +183,10 @@ class TransportSolver:
                     m[tuple(sl)] = 0
                     sl[a] = -1
                     m[tuple(sl)] = 0
+            if self.walls.nlinks:
+                # centred differences would read the solid neighbour
+                m[tuple(self.walls.link_fluid_nodes().T)] = 0
+                m[self.solid] = 0
             self._fd_base = m.copy()
         elif len(old_cuts):
             idx = tuple(old_cuts.node.T)
@@ -196,7 +217,22 @@ class TransportSolver:
                 neq = -0.125 * tau * g
                 self._src[1 + 2 * a][1:-1, 1:-1, 1:-1] += neq
                 self._src[2 + 2 * a][1:-1, 1:-1, 1:-1] -= neq
+        if self.solid is not None:
+            for p in range(7):
+                self._src[p][1:-1, 1:-1, 1:-1][self.solid] = 0.0
+        self._set_bound(float(np.max(np.abs(c))) if c.size else 0.0)
         self._check_finite("initial concentration", full=True)
+
+    def _set_bound(self, c_max: float) -> None:
+        """The bound of the blow-up check: ``BOUND_FACTOR`` times the largest concentration
+        of the initial field, the fixed/inflow faces and the reservoir. Without sources the
+        advection-diffusion equation keeps ``|c|`` below that largest value (maximum
+        principle); the schemes overshoot it by far less than the factor, while an unstable
+        mode passes it long before it overflows."""
+        vals = [c_max, abs(self.reservoir or 0.0)]
+        vals += [abs(v) for kd, v in zip(self._kinds, self._values) if kd == 2]
+        scale = max(v for v in vals if np.isfinite(v)) if any(np.isfinite(vals)) else 0.0
+        self._bound = self.BOUND_FACTOR * scale if scale > 0 else np.inf
 
     def set_velocity(self, u, borrow: bool = False) -> None:
         """Store the advecting velocity field.
@@ -212,10 +248,13 @@ class TransportSolver:
         Raises
         ------
         CaseError
-            Wrong shape, or ``|u| > 1/4`` (negative D3Q7 equilibria). The bound is checked on
-            the first call and then every ``check_interval`` calls (a full pass over the field
-            otherwise costs as much as copying it; a violation between checks makes the
-            populations blow up, which the finiteness check reports).
+            Wrong shape, or ``|u| > 1/4`` (negative D3Q7 equilibria) on the first call (the
+            case's velocity).
+        InstabilityError
+            ``|u| > 1/4`` or a non-finite velocity on a later call (the advecting flow blew
+            up). The bound is checked on the first call and then every ``check_interval`` calls
+            (a full pass over the field otherwise costs as much as copying it; a violation
+            between checks makes the populations blow up, which the finiteness check reports).
         """
         if (borrow and isinstance(u, np.ndarray) and u.dtype == np.float64 == self.dtype
                 and u.shape == (3,) + self.shape and u.flags.c_contiguous):
@@ -233,8 +272,16 @@ class TransportSolver:
         if self._velocity_calls == 0 or k <= 0 or self._velocity_calls % k == 0:
             m = fields.max_abs(self.u)
             if not m <= 0.25:
-                raise CaseError(f"flow.velocity: max |u_i| = {m:.3g} > 1/4 makes the D3Q7 linear "
-                                "equilibrium negative (or is not finite)")
+                if self._velocity_calls == 0:
+                    raise CaseError(f"flow.velocity: max |u_i| = {m:.3g} > 1/4 makes the D3Q7 "
+                                    "linear equilibrium negative (or is not finite)")
+                bad = np.abs(self.u)
+                a, i, j, k = (int(v) for v in np.unravel_index(
+                    np.argmax(np.where(np.isfinite(bad), bad, np.inf)), bad.shape))
+                raise InstabilityError("transport input flow.velocity", self.step_count,
+                                       f"lattice node ({i}, {j}, {k})",
+                                       f"u_{'xyz'[a]} = {self.u[a, i, j, k]:.3g}, |u_i| <= 1/4 "
+                                       "needed (the advecting flow blew up)")
         self._velocity_calls += 1
 
     def set_membrane(self, positions, triangles, permeability, velocities=None) -> None:
@@ -327,7 +374,12 @@ class TransportSolver:
 
     # ------------------------------------------------------------------ stepping
     def _clamp(self) -> None:
-        fields.clamp_outside(self._src, self.flags, self.reservoir, self.u[0], self.u[1], self.u[2])
+        if self._keep is None or self._keep_of is not self.flags:
+            # the solid nodes stay empty; recomputed only when the flags were replaced
+            self._keep = self.flags if self.solid is None else self.flags | self.solid
+            self._keep_of = self.flags
+        fields.clamp_outside(self._src, self._keep, self.reservoir, self.u[0], self.u[1],
+                             self.u[2])
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` time steps.
@@ -335,7 +387,9 @@ class TransportSolver:
         Raises
         ------
         InstabilityError
-            When a population becomes non-finite: checked whenever the step count is a multiple
+            When a population becomes non-finite or ``|c|`` passes ``BOUND_FACTOR`` times the
+            largest initial or boundary concentration (:meth:`_set_bound`): checked whenever
+            the step count is a multiple
             of ``check_interval`` (counted across calls, so a loop of ``step(1)`` calls pays one
             check per ``check_interval`` steps, not one per call: measured 27 % of a BGK step on
             200x80x80 with the former per-call full check), and with ``check_interval <= 0`` at
@@ -347,22 +401,28 @@ class TransportSolver:
             self._check_finite("concentration")
 
     def check_finite(self) -> None:
-        """Raise InstabilityError if any population is non-finite (full check of all planes)."""
+        """Raise InstabilityError if any population is non-finite or the concentration passed
+        its bound (full check of all planes)."""
         self._check_finite("concentration", full=True)
 
     def _step(self, n: int) -> None:
         kern = self.scheme.kernel
         u0, u1, u2 = self.u[0], self.u[1], self.u[2]
+        w = self.walls
+        runs = (w.run_ptr, w.run_lo, w.run_hi)
         for s in range(n):
             src, dst = self._src, self._dst
+            if w.nlinks:
+                # before the halo: a periodic copy then carries the bounce-back values
+                bounce_back(src, dst, w.solid_node, w.fluid_node, w.direction)
             fill_halo(src, self._kinds, self._values)
             if self._link_dirs.shape[0]:
                 self._last_inflow = self._membrane.kernel(src, *self._membrane_args)
             if self.scheme.needs_density:
                 kern(*src, *dst, u0, u1, u2, self.tau, self._fd_mask, self.beta, self._periodic,
-                     self._ring)
+                     self._ring, *runs)
             else:
-                kern(*src, *dst, u0, u1, u2, self.tau)
+                kern(*src, *dst, u0, u1, u2, self.tau, *runs)
             self._src, self._dst = dst, src
             self.step_count += 1
             if self.reservoir is not None:
@@ -371,17 +431,33 @@ class TransportSolver:
                 self._check_finite("concentration")
 
     def _check_finite(self, what: str, full: bool = False) -> None:
-        """Raise InstabilityError on a non-finite population. The default probe sums only the
-        rest plane in parallel (1/7 of the data; a non-finite population anywhere reaches it
-        within one step, see :func:`transport_lbm.fields.rest_plane_sum`); ``full`` sums all."""
-        probe = fields.total(*self._src) if full else fields.rest_plane_sum(self._src[0])
-        if np.isfinite(probe):
+        """Raise InstabilityError on a non-finite population or ``|c|`` above the bound
+        (:meth:`_set_bound`). The default probe is ``4 max |g*_0|`` of the rest plane, in
+        parallel (1/7 of the data; a non-finite or growing population anywhere reaches it
+        within one step, see :func:`transport_lbm.fields.rest_plane_absmax`); ``full`` looks at
+        every population and at ``c`` itself."""
+        if full:
+            ok = np.isfinite(fields.total(*self._src))
+            ok = ok and not float(np.max(np.abs(self.concentration()))) > self._bound
+        else:
+            probe = 4.0 * fields.rest_plane_absmax(self._src[0], self._probe)
+            ok = probe <= self._bound
+        if ok:
             return
         i, j, k = fields.first_nonfinite(self._src)
-        if i < 0:
-            return
-        raise InstabilityError(what, self.step_count, f"lattice node ({i}, {j}, {k})",
-                               "non-finite population")
+        if i >= 0:
+            g = [float(self._src[p][i + 1, j + 1, k + 1]) for p in range(7)]
+            p = next(p for p in range(7) if not np.isfinite(g[p]))
+            detail = f"non-finite population g_{p} = {g[p]}"
+        else:
+            c = np.abs(self.concentration())
+            i, j, k = (int(v) for v in np.unravel_index(np.argmax(c), c.shape))
+            if not c[i, j, k] > self._bound:
+                return  # the rest plane's overshoot, with every c within the bound
+            detail = (f"c = {self.concentration()[i, j, k]:.3g}, |c| above {self._bound:.3g} = "
+                      f"{self.BOUND_FACTOR:g} x the largest initial or boundary concentration")
+        raise InstabilityError(f"transport {what}", self.step_count,
+                               f"lattice node ({i}, {j}, {k})", detail)
 
     # ------------------------------------------------------------------ diagnostics
     def concentration(self, out=None) -> np.ndarray:
@@ -404,6 +480,23 @@ class TransportSolver:
         s, n = fields.masked_sum(*self._src, self.flags)
         return float(s / n) if n else float("nan")
 
+    def solute_in_solid_max(self, full: bool = True) -> float:
+        """Most solute at a solid node, ``max sum_i |g*_i|`` (0 without solid nodes; the scheme
+        keeps it exactly 0).
+
+        Parameters
+        ----------
+        full : bool
+            Every solid node (a pass over the lattice); False: only the solid nodes next to
+            the fluid, the only ones a step writes (the bounce-back slots), cheap enough for
+            every step.
+        """
+        if self.solid is None:
+            return 0.0
+        if not full:
+            return float(nodes_abs_max(*self._src, self.walls.wall_solid))
+        return float(solid_abs_max(*self._src, self.solid))
+
     def membrane_flux(self) -> float:
         """Solute moved from the outside to the inside by the membrane flux in the last step."""
         return float(self._last_inflow)
@@ -424,6 +517,8 @@ class TransportSolver:
                 raise CaseError(f"state.g{p}: expected shape {self.shape}, got {a.shape}")
             self._src[p][1:-1, 1:-1, 1:-1] = a
         self.step_count = int(arrays["step"])
+        # the maximum principle holds from any state on: bound from the restored one
+        self._set_bound(float(np.max(np.abs(self.concentration()))))
 
     def checkpoint_arrays(self) -> dict:
         """Every array a bitwise restart of a run whose membrane moves each step needs
@@ -455,6 +550,7 @@ class TransportSolver:
                 raise CaseError(f"state.g{p}: expected shape {self._src[p].shape}, got {a.shape}")
             self._src[p][...] = a
         self.step_count, self._velocity_calls = (int(v) for v in arrays["counters"])
+        self._set_bound(float(np.max(np.abs(self.concentration()))))
         self._last_inflow = float(arrays["last_inflow"])
         if "positions" in arrays:
             if triangles is None:

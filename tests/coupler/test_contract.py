@@ -40,7 +40,7 @@ def replace(decls, role, writes=None, reads=None):
 def test_contract_lists_the_interface_fields():
     assert {"membrane.triangles", "membrane.positions", "membrane.forces",
             "membrane.velocities", "membrane.permeability", "flow.velocity",
-            "flow.inside"} == set(FIELDS)
+            "flow.inside", "flow.solid", "flow.wall_offset"} == set(FIELDS)
     assert FIELDS["flow.velocity"].shape == (3, "nx", "ny", "nz")
     assert FIELDS["membrane.triangles"].once and FIELDS["membrane.triangles"].dtype == "int64"
     text = describe()

@@ -79,7 +79,8 @@ def test_nan_raises_instability_with_step_and_node():
     c = np.ones((6, 6, 6))
     s.set_concentration(c)
     s._src[3][3, 4, 2] = np.nan
-    with pytest.raises(InstabilityError, match=r"step 5, lattice node"):
+    with pytest.raises(InstabilityError, match=r"transport concentration at step 5, lattice "
+                       r"node \(\d, \d, \d\) \(non-finite population g_\d = nan\)"):
         s.step(7)
 
 
@@ -146,9 +147,11 @@ def test_set_velocity_borrows_a_float64_field_and_checks_the_bound(rng):
     fast = np.full((3, 10, 8, 6), 0.3)
     with pytest.raises(CaseError, match=r"flow.velocity: max \|u_i\| = 0.3 > 1/4"):
         TransportSolver((10, 8, 6), 0.03).set_velocity(fast, borrow=True)
-    # checked on calls 0, 3, 6, ... (check_interval = 3): call 2 passes, call 3 refuses
+    # checked on calls 0, 3, 6, ... (check_interval = 3): call 2 passes, call 3 stops the run;
+    # after the first call a bad velocity is a blow-up of the advecting flow, not bad input
     s.set_velocity(fast)
-    with pytest.raises(CaseError, match=r"max \|u_i\| = 0.3"):
+    with pytest.raises(InstabilityError, match=r"transport input flow.velocity at step 5, "
+                       r"lattice node \(0, 0, 0\) \(u_x = 0.3, \|u_i\| <= 1/4"):
         s.set_velocity(fast)
     nan = u.copy()
     nan[1, 2, 3, 4] = np.nan
