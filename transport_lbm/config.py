@@ -201,7 +201,8 @@ class Membrane:
     Attributes
     ----------
     kind : str
-        ``sphere`` (octahedron sphere, moving rigidly with ``velocity``) or ``file`` (the mesh
+        ``sphere`` (octahedron sphere, moving rigidly with ``velocity``; it must stay inside
+        the box for the whole run, :class:`TransportCase`) or ``file`` (the mesh
         frames of a membrane output HDF5 file, one per ``file_every`` transport steps; cell data
         ``permeability`` used when present and ``permeability`` < 0).
     radius : float
@@ -243,6 +244,7 @@ class Run:
     Attributes
     ----------
     steps : int
+        Time steps to run (>= 1).
     output_every : int
         Steps between concentration fields written (0: first and last only).
     diagnostics_every : int
@@ -257,7 +259,7 @@ class Run:
     checkpoint_every: int = 0
 
     def __post_init__(self):
-        require(self.steps >= 0, "steps", "must be >= 0")
+        require(self.steps >= 1, "steps", f"must be >= 1, got {self.steps}")
         require(self.output_every >= 0, "output_every", "must be >= 0")
         require(self.diagnostics_every >= 1, "diagnostics_every", "must be >= 1")
         require(self.checkpoint_every >= 0, "checkpoint_every", "must be >= 0")
@@ -332,6 +334,12 @@ class TransportCase:
                         f"a sphere of radius {m.radius:g} around {tuple(centre)} does not fit in "
                         f"the box: along {'xyz'[a]} it spans [{c - m.radius:g}, {c + m.radius:g}], "
                         f"the lattice [0, {n - 1}]")
+                v = m.velocity[a]
+                end = c + v * self.run.steps
+                require(end - m.radius >= 0 and end + m.radius <= n - 1, "membrane.velocity",
+                        f"the sphere moving at {v:g} along {'xyz'[a]} leaves the box within the "
+                        f"{self.run.steps} steps (centre {end:g} at the end, radius "
+                        f"{m.radius:g}, lattice [0, {n - 1}]); shorten run.steps")
         g = self.geometry
         if g.kind == "duct":
             require(2 * g.wall < min(shape[1], shape[2]), "geometry.wall",

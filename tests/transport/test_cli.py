@@ -88,6 +88,9 @@ def test_bad_case_names_key(tmp_path, capsys):
         'collision = "hybrid"', 'collision = "hybrid"\nbeta = 1.5'))
     assert main([str(path), "--out", str(tmp_path / "r")]) == 2
     assert "transport.beta" in capsys.readouterr().err
+    path.write_text(CASE.format(vkind="none", mv=0.0).replace("steps = 40", "steps = 0"))
+    assert main([str(path), "--out", str(tmp_path / "r")]) == 2
+    assert capsys.readouterr().err.startswith("error: run.steps: must be >= 1, got 0")
     assert not (tmp_path / "r").exists()
 
 

@@ -220,3 +220,15 @@ def test_solid_check_full_and_at_the_wall():
     s._src[2][1, 2, 1] = 0.0
     s._src[4][4, 2, 4] = -0.25  # node (3, 1, 3): next to the fluid node (4, 1, 3)
     assert s.solute_in_solid_max() == s.solute_in_solid_max(full=False) == 0.25
+
+
+def test_standalone_refuses_a_sphere_that_moves_out_of_its_box(tmp_path, capsys):
+    from transport_lbm.__main__ import main
+
+    case = tmp_path / "case.toml"
+    case.write_text(SPHERE.format(radius=4.0, centre="velocity = [0.0, 0.0, 0.5]")
+                    .replace("steps = 2", "steps = 8"))
+    assert main([str(case), "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: membrane.velocity: the sphere moving at "
+                                               "0.5 along z leaves the box within the 8 steps")
