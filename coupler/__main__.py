@@ -104,13 +104,27 @@ def main(argv=None) -> int:
         return 0
     except RunInterrupted as exc:
         print(f"interrupted: {exc}", file=sys.stderr)
+        _exit_now_if_threads_run(exc, exc.exit_code)
         return exc.exit_code
     except KeyboardInterrupt:  # before the run started or after it ended: nothing to stop
         print("interrupted", file=sys.stderr)
         return 130
     except (CaseError, ParticipantFailed, RunTimeout) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        _exit_now_if_threads_run(exc, 1)
         return 2 if isinstance(exc, CaseError) else 1
+
+
+def _exit_now_if_threads_run(exc, code: int) -> None:
+    """An in-process participant that did not stop in time (inside a long kernel) would keep
+    the interpreter's shutdown waiting on its locks: end the process at once (the outputs
+    and the summary are complete)."""
+    if getattr(exc, "running", None):
+        import os
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
 
 
 if __name__ == "__main__":

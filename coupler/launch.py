@@ -328,14 +328,17 @@ def _run_inprocess(case, participants, out, progress, limit, restart=False):
             bar.close("interrupted")
             sig = exc if isinstance(exc, StopRequested) else StopRequested(signal.SIGINT)
             info["wall_s"] = time.perf_counter() - t0
-            raise _stopped(out, case, sig.name, 128 + sig.signum, info,
-                           getattr(exc, "step", None)) from None
+            err = _stopped(out, case, sig.name, 128 + sig.signum, info,
+                           getattr(exc, "step", None))
+            err.running = getattr(exc, "running", [])
+            raise err from None
         except RunTimeout as exc:
             signals.quiet()
             bar.close("timed out")
             info["wall_s"] = time.perf_counter() - t0
-            raise _stopped(out, case, limit, 1, info,
-                           getattr(exc, "step", None), RunTimeout) from None
+            err = _stopped(out, case, limit, 1, info, getattr(exc, "step", None), RunTimeout)
+            err.running = getattr(exc, "running", [])
+            raise err from None
         except ParticipantFailed as exc:
             signals.quiet()
             bar.close("failed")
@@ -522,10 +525,10 @@ def _run_mpi(case, out, transfer, limit, capture, quiet=False, restart=False):
         except StopRequested as exc:
             signals.quiet()
             _stop_mpi(proc, out, case, signals)
-            info["wall_s"] = time.perf_counter() - t0
-            if not quiet:
-                sys.stderr.write("\n")
-            raise _stopped(out, case, exc.name, 128 + exc.signum, info, _reached(out)) from None
+            if not (proc.returncode == 0 and _completed(out)):  # else the run ended first
+                info["wall_s"] = time.perf_counter() - t0
+                raise _stopped(out, case, exc.name, 128 + exc.signum, info,
+                               _reached(out)) from None
         finally:
             signals.quiet()
             if proc.poll() is None:  # however the launcher leaves, the run goes with it
@@ -561,6 +564,13 @@ def _run_mpi(case, out, transfer, limit, capture, quiet=False, restart=False):
     if capture:
         summary["log"] = log
     return summary
+
+
+def _completed(out: Path) -> bool:
+    try:
+        return _read_json(out / "summary.json").get("status") == "completed"
+    except (OSError, ValueError):
+        return False
 
 
 def _reached(out: Path) -> int | None:

@@ -298,6 +298,13 @@ def run_participant(participant: Participant, link, nsteps: int, scheme=Scheme.S
     Returns
     -------
     Result
+
+    Raises
+    ------
+    Interrupted
+        The link refused to start a step (:meth:`Link.begin_step`: the run is being
+        stopped, every participant at that step); with ``checkpoint_every`` the step was
+        checkpointed first, so a restart continues from it.
     """
     role = participant.role
     apply_threads(threads)

@@ -214,12 +214,14 @@ def run_inprocess(participants, nsteps, scheme="serial", *, threads=None, out_di
     if hub.failure is not None:
         role, exc = hub.failure
         raise ParticipantFailed(role, describe_exception(exc)) from exc
-    if stop is not None:
+    if stop is not None and len(results) < len(roles):  # else the run ended first
         stop.step = hub.stop_at
+        stop.running = [w.name for w in workers if w.is_alive()]
         raise stop
     if timed_out:
         exc = RunTimeout(f"coupled run stopped after {timeout_s} s (coupling.timeout_s)")
         exc.step = hub.stop_at
+        exc.running = [w.name for w in workers if w.is_alive()]
         raise exc
     if hub.abort.is_set() or hub.stopped:
         raise ParticipantFailed("?", "aborted")

@@ -104,3 +104,24 @@ def test_a_killed_participant_is_named_with_its_last_report(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "failed" and summary["failed_role"] == "membrane"
     runs.check_readable(out)
+
+
+@pytest.mark.timeout(120)
+def test_a_participant_stuck_in_a_step_does_not_hold_the_launcher(toy_case, tmp_path):
+    """In process, a participant inside a 30 s step cannot stop at a step boundary: the
+    launcher still exits within 5 s of SIGTERM (3.5 s of grace), with the summary written."""
+    case = toy_case(steps=4, coupling={"checkpoint_every": 2, "plots": False},
+                    flow={"sleep_s": 30.0})
+    out = tmp_path / "run"
+    proc = runs.start(case, out, "inprocess")
+    while not (out / "case.resolved.json").exists():
+        assert proc.poll() is None
+        time.sleep(0.01)
+    time.sleep(1.0)  # the flow is in its first step
+    t0 = time.monotonic()
+    os.kill(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert time.monotonic() - t0 < 5.0 and proc.returncode == 143
+    _one_line(err, "interrupted: coupled run stopped by SIGTERM")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["checkpoint_step"] is None
