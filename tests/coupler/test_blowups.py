@@ -1,5 +1,6 @@
 """Blow-ups are stopped with an InstabilityError that names the participant, step, field,
-location and value: real tiny runs of the flow, the membrane and the cross-slot spin-up.
+location and value: real tiny runs of the flow, the membrane and the cross-slot spin-up (the
+transport's own blow-up: tests/transport/test_blowup.py).
 
 Also the pieces behind them: the check interval :func:`flow_lbm.participant.check_interval`
 (derived from the fastest speed, not a fixed 100) and the fit of a cell in the flow's fluid
@@ -143,25 +144,3 @@ def test_spinup_blowup_is_caught_in_the_spinup(tmp_path):
     m = re.search(r"at step (\d+), .*\|u\| = ([.\d]+)", text)
     assert m and 0 < int(m.group(1)) < 2000, text
     assert SPEED_BOUND <= float(m.group(2)) < 0.4, text
-
-
-@pytest.mark.xfail(strict=True, reason="transport helper: a D3Q7 BGK blow-up at tau = 0.5004 "
-                   "ends with exit status 0 and c-bar nan")
-def test_transport_blowup_is_an_instability(tmp_path):
-    """The stand-alone transport at tau = 4 D + 1/2 = 0.5004 (BGK) advected at |u| = 0.22:
-    linearly unstable; the run must stop with exit status 3 and a numerical instability."""
-    import tomllib
-
-    from tests.infra.casefiles import dump_toml
-
-    data = tomllib.loads((ROOT / "cases" / "transport_sphere_moving.toml").read_text())
-    data["transport"].update(diffusivity=1e-4, collision="bgk")
-    data["velocity"]["value"] = data["membrane"]["velocity"] = [0.2, 0.1, 0.0]
-    data["run"]["steps"] = 300
-    case = tmp_path / "case.toml"
-    case.write_text(dump_toml(data))
-    proc = subprocess.run([sys.executable, "-m", "transport_lbm", str(case), "--out",
-                           str(tmp_path / "out"), "--quiet"], capture_output=True, text=True,
-                          env=dict(os.environ, NUMBA_NUM_THREADS="1"), timeout=300)
-    assert proc.returncode == 3, proc.stderr[-2000:]
-    assert "numerical instability" in proc.stderr and "Traceback" not in proc.stderr

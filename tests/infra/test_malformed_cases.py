@@ -69,10 +69,6 @@ def slow(*args):
     return pytest.param(*args, marks=pytest.mark.slow)
 
 
-def xfail_transport(*args):
-    return pytest.param(*args, marks=pytest.mark.xfail(strict=True, reason="transport helper"))
-
-
 # (command, shipped case, changes, key the error line must start with)
 TABLE = [
     # coupled: physical feasibility, checked by the participants' adapters before the folder
@@ -135,7 +131,7 @@ TABLE = [
      "lattice.shape[2]"),
     slow("transport", "transport_sphere_uptake.toml", {"transport.diffusivity": "one"},
          "transport.diffusivity"),
-    xfail_transport("transport", "transport_sphere_uptake.toml", {"run.steps": 0}, "run.steps"),
+    slow("transport", "transport_sphere_uptake.toml", {"run.steps": 0}, "run.steps"),
     ("transport", "transport_sphere_uptake.toml", {"membrane.radius": 20.0}, "membrane.radius"),
 ]
 
