@@ -26,7 +26,8 @@ class Progress:
     On a terminal the line is redrawn at most every 0.2 s; otherwise (a log file,
     CI) a line is printed when the first estimate is known and then every 10 % of
     the run.  :meth:`phase` prints what the run does outside the steps (start-up,
-    spin-up, final writing); :meth:`close` prints the wall time of the steps.
+    spin-up, final writing); :meth:`close` prints the wall time, the part of it before the
+    first step was done and the time per step after the warm-up.
 
     Parameters
     ----------
@@ -122,16 +123,20 @@ class Progress:
             self._write(line, False)
 
     def close(self, status: str = "done") -> None:
-        """End the progress line with the steps run and their wall time."""
+        """End the progress line: the steps run, the wall time since the start, the part
+        before the first step was done (start-up, spin-up, compilation) and the time per
+        step after the warm-up."""
         if not self.enabled:
             return
         now = time.perf_counter()
         run = self.done - self.start
-        text = f"{self.label}: {status}, {run} steps"
-        if self.first is not None and run > 0:
-            t, d = self.first
-            # the steps before the first update at the mean rate of the later ones
-            steps_s = (now - t) * run / (self.done - d) if self.done > d else now - self.t0
-            text += f" in {_duration(steps_s)} ({1e3 * steps_s / run:.3g} ms per step)"
-        text += f", {_duration(now - self.t0)} since the start"
+        text = f"{self.label}: {status}, {run} steps in {_duration(now - self.t0)}"
+        parts = []
+        if self.first is not None:
+            parts.append(f"until the first step {_duration(self.first[0] - self.t0)}")
+        if self.ref is not None and self.done > self.ref[1]:
+            per = (now - self.ref[0]) / (self.done - self.ref[1])
+            parts.append(f"then {1e3 * per:.3g} ms per step")
+        if parts:
+            text += f" ({', '.join(parts)})"
         self._write(text, True)

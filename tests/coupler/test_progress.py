@@ -55,9 +55,9 @@ def test_estimate_leaves_out_the_warm_up(clock):
                                                               .group(1))), abs=0.5)
                for ln in lines[1:-2])
     assert len(lines[1:-2]) <= 11  # then one line per 10 %
-    # 200 steps, the first counted at the mean rate of the later ones (0.1 s); the wall time
-    assert lines[-2] == "coupled run: done, 200 steps in 20 s (100 ms per step), 55 s since " \
-                        "the start"
+    # the wall time, the start-up with the compiled first step, the steady time per step
+    assert lines[-2] == "coupled run: done, 200 steps in 55 s (until the first step 35 s, " \
+                        "then 100 ms per step)"
     assert lines[-1] == "coupled run: writing run.h5, summary.json"
 
 
@@ -76,4 +76,5 @@ def test_restarted_run_estimates_from_the_steps_it_computes(clock):
     done = int(re.search(r": (\d+)/1000", first).group(1))
     assert done == 906  # after the warm-up: min(10, 100 // 20) = 5 steps
     assert _left(first) == pytest.approx(0.2 * (1000 - done), rel=0.05)
-    assert "100 steps in" in lines[-1]
+    assert lines[-1] == "coupled run: done, 100 steps in 23 s (until the first step 3.2 s, " \
+                        "then 200 ms per step)"
