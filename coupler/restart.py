@@ -304,4 +304,20 @@ def prepare_restart(out_dir) -> Path:
         for p in out.glob(pattern):
             p.unlink()
     shutil.rmtree(out / CHECKPOINTS / PENDING, ignore_errors=True)
+    _set_aside_broken_recordings(out / "interface")
     return out
+
+
+def _set_aside_broken_recordings(folder: Path) -> None:
+    """A recording (``record_every``) is one HDF5 file kept open by its writer, so a kill can
+    leave it unreadable: keep it as ``.<role>.h5.broken`` (reported on stderr) and let the
+    restarted run record afresh from its first step."""
+    import sys
+
+    from coupler.output import _readable
+
+    for p in sorted(folder.glob("*.h5")) if folder.is_dir() else ():
+        if not _readable(p):
+            os.replace(p, p.with_name(f".{p.name}.broken"))
+            sys.stderr.write(f"[coupler] {p} of the interrupted run cannot be read (kept as "
+                             f".{p.name}.broken); the recording restarts with this run\n")

@@ -158,3 +158,22 @@ def test_writer_killed_at_random_moments_leaves_a_complete_file(tmp_path):
             assert sorted(int(k) for k in f["fields"]) == list(range(keep + 1))
         assert sorted(p.name for p in out.iterdir()) == ["flow.h5", "flow.xdmf"]
     assert len(set(counts)) > 1  # killed at different moments
+
+
+def test_restart_sets_aside_a_recording_left_unreadable(toy_case, tmp_path, capsys):
+    """A recording is kept open by its writer, so a kill can leave it unreadable: the restart
+    keeps it aside, says so, and records afresh instead of failing on it."""
+    from coupler.config import load_case
+    from coupler.launch import run_case
+    from coupler.record import Recording
+
+    path = toy_case(steps=12, coupling={"checkpoint_every": 4, "record_every": 1,
+                                        "plots": False})
+    out = tmp_path / "run"
+    run_case(load_case(path, steps=8), out, transport="inprocess", progress=False)
+    rec = out / "interface" / "flow.h5"
+    rec.write_bytes(rec.read_bytes()[:1000])  # cut short, as by a kill while it was written
+    run_case(load_case(path), out, transport="inprocess", progress=False, restart=True)
+    assert (out / "interface" / ".flow.h5.broken").is_file()
+    assert "interface/flow.h5 of the interrupted run cannot be read" in capsys.readouterr().err
+    Recording(out / "interface").close()  # readable again

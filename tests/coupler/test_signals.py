@@ -125,3 +125,28 @@ def test_a_participant_stuck_in_a_step_does_not_hold_the_launcher(toy_case, tmp_
     _one_line(err, "interrupted: coupled run stopped by SIGTERM")
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted" and summary["checkpoint_step"] is None
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("transport", ["inprocess", pytest.param("mpi", marks=pytest.mark.mpi)])
+def test_timeout_stops_at_a_checkpointed_step(toy_case, tmp_path, transport):
+    """``coupling.timeout_s`` stops the run as a signal does: every participant at one step,
+    checkpointed; the summary says why; the restart completes the run."""
+    _mpi(transport)
+    from coupler.config import load_case
+    from coupler.launch import run_case
+    from coupler.participant import RunTimeout
+
+    path = toy_case(steps=400, coupling={"checkpoint_every": 7, "plots": False},
+                    flow={"sleep_s": 0.01})
+    out = tmp_path / "run"
+    with pytest.raises(RunTimeout, match=r"stopped after 4\.0 s \(coupling\.timeout_s\) after "
+                                         r"step \d+ of 400.*last checkpoint at step \d+"):
+        run_case(load_case(path), out, transport=transport, timeout_s=4.0, progress=False,
+                 capture=True)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["reason"] == "timeout after 4.0 s"
+    assert summary["checkpoint_step"] == summary["reached_step"] > 0
+    done = run_case(load_case(path, steps=summary["reached_step"] + 3), out,
+                    transport="inprocess", progress=False, restart=True)
+    assert done["restarted_from"] == summary["reached_step"]
