@@ -14,6 +14,14 @@ every process stops at once (a crash in native code leaves its traceback in
 :class:`~coupler.participant.ParticipantFailed` with that participant's error.
 ``coupling.timeout_s`` (or ``timeout_s=``) is a watchdog on the whole job.
 
+The launcher owns the run: SIGINT and SIGTERM stop every participant at one agreed step
+(checkpointed when the run checkpoints), the summary says ``"status": "interrupted"`` and
+:class:`~coupler.participant.RunInterrupted` carries the exit code; mpiexec gets
+``PR_SET_PDEATHSIG`` and each MPI participant exits when the launcher's pid is gone, and
+mpiexec's session is killed on any way out of :func:`run_case`.  Each MPI participant
+reports its state in ``.participant.<role>.json``, so one that dies without an error is
+named with its last report.
+
 ``coupling.checkpoint_every`` makes every participant checkpoint itself, and
 ``restart=True`` (``--restart``) continues a run from its checkpoints in the same
 folder (:mod:`coupler.restart`): the folder is checked first and nothing of the
