@@ -105,8 +105,32 @@ class LinkArrays:
     xm: np.ndarray        # unpadded wrapped x - c_i
 
 
-def prepare_links(links: BoundaryLinks, shape, periodic, solid, dtype, lattice=D3Q19) -> LinkArrays:
-    """Padded indices and interpolation coefficients of the Bouzidi fill (see its docstring)."""
+def prepare_links(links: BoundaryLinks, shape, periodic, solid, dtype, lattice=D3Q19,
+                  scheme="cli") -> LinkArrays:
+    r"""Padded indices and interpolation coefficients of the wall-link fill (its docstring).
+
+    The fill writes ``f_ibar(x) = ca A + cb B + cc C`` with ``A = f*_i(x)``,
+    ``B = f*_i(x - c_i)``, ``C = f*_ibar(x)`` (post-collision) for the link from fluid node x
+    along c_i to the wall at ``x + q c_i``. ``scheme``:
+
+    * ``"cli"`` (default): central linear interpolation (Ginzburg & d'Humieres, Phys. Rev. E
+      68, 066614, 2003; Ginzburg, Verhaeghe & d'Humieres, Commun. Comput. Phys. 3, 427,
+      2008), ``ca = 1``, ``cb = -cc = (1 - 2q)/(1 + 2q)``. Its coefficients pair B and C
+      with opposite signs, so with TRT the steady closure depends on the collision only
+      through Lambda, not on tau: the wall sits where it sits for any viscosity at fixed
+      Lambda (tests/validation/test_flow_duct.py: duct flow rate at q = 0.3 for tau 0.6,
+      0.8, 1.2 the same within 2 %).
+    * ``"bfl"``: Bouzidi, Firdaouss & Lallemand (Phys. Fluids 13, 3452, 2001), q < 1/2:
+      ``ca = 2q, cb = 1 - 2q``; q >= 1/2: ``ca = 1/(2q), cc = (2q - 1)/(2q)``. Its closure
+      mixes the relaxation rates: at fixed Lambda the wall moves with tau (the duct's flow
+      rate error at q = 0.3, 32 across: 2.1e-4 at tau 0.6, 3.5e-3 at 1.2).
+
+    Both are half-way bounce-back at q = 1/2 (``ca = 1``, ``cb = cc = 0`` exactly). Where
+    ``x - c_i`` is not a fluid node, q < 1/2 falls back to half-way and q >= 1/2 to the BFL
+    form, which need no B.
+    """
+    if scheme not in ("cli", "bfl"):
+        raise ValueError(f"wall scheme: 'cli' or 'bfl', got {scheme!r}")
     c = lattice.c
     x = links.nodes.astype(np.int64)
     ci = c[links.dirs]
@@ -120,6 +144,11 @@ def prepare_links(links: BoundaryLinks, shape, periodic, solid, dtype, lattice=D
     ca = np.where(q < 0.5, np.where(up, 2 * q, 1.0), 1 / (2 * q))
     cb = np.where((q < 0.5) & up, 1 - 2 * q, 0.0)
     cc = np.where(q >= 0.5, (2 * q - 1) / (2 * q), 0.0)
+    if scheme == "cli":
+        k = np.where(q == 0.5, 0.0, (1 - 2 * q) / (1 + 2 * q))
+        ca = np.where(up, 1.0, ca)
+        cb = np.where(up, k, cb)
+        cc = np.where(up, 0.0 - k, cc)  # +0.0 at q = 1/2: bounce-back bit for bit
     px, ps, pxm = padded_flat(x, shape), padded_flat(s, shape), padded_flat(xm, shape)
     pbo = np.where(up, pxm, px)
     pbe = np.where(up, px, ps)

@@ -122,7 +122,14 @@ class FlowSection:
         for peskin4), which removes most of the first-order IB error of a cell's deformation
         (docs/validation/capsule_shear.md: +7.8 % -> +3.5 % in D at a = 8). In the cross-slot
         that value would cost the walls their accuracy (duct L2 error 2e-4 -> 1.4e-2 at 32
-        across), so it is a choice the case makes (``magic = 1.9``), not the default.
+        across): there the membrane gets it through ``membrane_magic`` instead.
+    membrane_magic : float, optional
+        TRT Lambda of the nodes around the membrane (its support box grown by
+        :attr:`flow_lbm.solver.FlowSolver.MAGIC_MARGIN` nodes, never at or next to a wall),
+        every other node keeping ``magic``: one configuration right at the walls and at the
+        membrane (docs/validation/capsule_shear.md, "One configuration"). Default
+        (:attr:`resolved_membrane_magic`): :func:`flow_lbm.ib.sheet_magic` in the cross-slot
+        with TRT, none elsewhere (the whole lattice uses ``magic``); > 0.
     kernel : str
         Immersed-boundary delta kernel (:data:`flow_lbm.ib.KERNELS`, default ``"peskin4"``).
     viscosity_ratio : float
@@ -180,6 +187,7 @@ class FlowSection:
     tau: float = 1.0
     collision: str = "trt"
     magic: Optional[float] = None
+    membrane_magic: Optional[float] = None
     kernel: str = "peskin4"
     viscosity_ratio: float = 1.0
     resolution: int = 16
@@ -206,6 +214,10 @@ class FlowSection:
         require(self.tau >= 0.505, "tau", f"must be >= 0.505, got {self.tau}")
         require(self.collision in ("trt", "bgk"), "collision", f"{self.collision!r}: trt or bgk")
         require(self.magic is None or self.magic > 0, "magic", f"must be > 0, got {self.magic}")
+        require(self.membrane_magic is None or self.membrane_magic > 0, "membrane_magic",
+                f"must be > 0, got {self.membrane_magic}")
+        require(self.membrane_magic is None or self.collision == "trt", "membrane_magic",
+                "needs collision = 'trt'")
         require(self.kernel in KERNELS, "kernel", f"{self.kernel!r} is not one of {', '.join(KERNELS)}")
         require(self.viscosity_ratio > 0.0, "viscosity_ratio", "must be > 0")
         require(self.resolution >= 4, "resolution", "must be >= 4")
@@ -277,6 +289,18 @@ class FlowSection:
             return WALL_MAGIC
 
         return sheet_magic(self.kernel)
+
+    @property
+    def resolved_membrane_magic(self) -> Optional[float]:
+        """The TRT Lambda around the membrane (``membrane_magic``, or the scene's default:
+        :func:`flow_lbm.ib.sheet_magic` in the cross-slot with TRT), None for none."""
+        if self.membrane_magic is not None:
+            return float(self.membrane_magic)
+        if self.scene == "crossslot" and self.collision == "trt":
+            from flow_lbm.ib import sheet_magic
+
+            return sheet_magic(self.kernel)
+        return None
 
     @property
     def lattice_shape(self) -> tuple:
@@ -644,7 +668,7 @@ class FlowParticipant(Participant):
 
         c = self.cfg
         common = dict(collision=c.collision, magic=c.resolved_magic, force_field=True,
-                      threads=c.threads or threads)
+                      threads=c.threads or threads, force_magic=c.resolved_membrane_magic)
         if c.scene == "shear":
             nz = self.shape[2]
             speed = c.shear_rate * 0.5 * (nz - 1)
@@ -891,6 +915,8 @@ class FlowParticipant(Participant):
         except ValueError as e:
             raise InstabilityError("membrane position", step, "immersed boundary", str(e)) from e
         self.box = self._box(x)
+        if getattr(self.solver, "force_magic", None) is not None:
+            self.solver.set_force_magic_box(self.box)
         self.timings["support"] += time.perf_counter() - t0
 
     def _box(self, x):
@@ -1039,7 +1065,8 @@ class FlowParticipant(Participant):
             self.writer.close()
         out = {"steps": self.step_count, "nodes": int(np.prod(self.shape)),
                "fluid_nodes": int(self.fluid.sum()), "tau": self.cfg.tau,
-               "nu": self.cfg.nu, "magic": self.cfg.resolved_magic}
+               "nu": self.cfg.nu, "magic": self.cfg.resolved_magic,
+               "membrane_magic": self.cfg.resolved_membrane_magic}
         if self.cfg.scene == "shear":
             out["shear_rate"] = self.cfg.shear_rate
         if self._cs is not None:

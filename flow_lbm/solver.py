@@ -44,11 +44,23 @@ class FlowSolver:
     dtype : np.float64 (default) or np.float32.
     solid : optional bool mask (nx, ny, nz); solid nodes carry no force and are not reported.
     boundary_links : :class:`flow_lbm.geometry.BoundaryLinks` (from ``links_from_sdf``/``duct``).
+    wall_scheme : 'cli' (default) or 'bfl': the interpolation of the wall links off q = 1/2
+        (:func:`flow_lbm.boundaries.prepare_links`; with TRT only 'cli' keeps the wall where
+        it is when tau changes at fixed Lambda).
     periodic : three bools.
     inlets, outlets : sequences of :class:`flow_lbm.boundaries.Inlet` / ``Outlet``.
     body_force : uniform force density (3,).
     force_field : allocate :attr:`force` (3, nx, ny, nz), added to ``body_force``.
     tau_field : optional (nx, ny, nz) relaxation time per node.
+    force_magic : optional float, TRT with ``force_field`` only: the magic parameter of the
+        nodes marked in :attr:`magic_region` (uint8, (nx, ny, nz), all 0 at first; see
+        :meth:`set_force_magic_box`); every other node keeps ``magic``. The steady forced TRT
+        solution is the finite-difference one plus the local term
+        ``(2/3)(Lambda - 3/8) F / nu`` (tests/validation/test_ib_force_sheet.py), so a region
+        around an immersed membrane relaxed with :func:`flow_lbm.ib.sheet_magic` moves the
+        membrane as a uniform ``force_magic`` would, while walls outside it keep the
+        wall-exact ``magic`` (docs/validation/capsule_shear.md, "One configuration"). Costs
+        one uint8 read per node in the bulk kernel.
     threads : numba threads for the bulk kernel. None: numba's default for lattices of at
         least ``SMALL`` nodes, 1 thread below (a parallel region on a tiny lattice costs more
         than it gains, and far more on a loaded machine). The caller's setting is restored
@@ -57,11 +69,23 @@ class FlowSolver:
 
     SMALL = 65536
     PARALLEL_FILL = 20000
+    MAGIC_MARGIN = 8
+    """Nodes added on each side of the box :meth:`set_force_magic_box` marks."""
+    MAGIC_WALL_LAYERS = 2
+    """Wall-link nodes and their neighbours up to this many layers never take ``force_magic``."""
 
     def __init__(self, shape, tau, collision="bgk", magic=WALL_MAGIC, dtype=np.float64, solid=None,
                  boundary_links=None, periodic=(True, True, True), inlets=(), outlets=(),
-                 body_force=(0.0, 0.0, 0.0), force_field=False, tau_field=None, threads=None):
+                 body_force=(0.0, 0.0, 0.0), force_field=False, tau_field=None, threads=None,
+                 force_magic=None, wall_scheme="cli"):
         self._set_parameters(shape, tau, collision, magic, dtype, solid, periodic, threads)
+        self.force_magic = None
+        if force_magic is not None:
+            if not force_field or self.model.kernel_key != "trt":
+                raise ValueError("force_magic: needs collision='trt' and force_field=True")
+            if not float(force_magic) > 0:
+                raise ValueError(f"force_magic: the TRT parameter must be > 0, got {force_magic}")
+            self.force_magic = float(force_magic)
         nx, ny, nz = self.shape
         self.lattice_updates_per_step = int(self._mask.sum())
         self.body_force = np.asarray(body_force, dtype=float).reshape(3)
@@ -103,7 +127,8 @@ class FlowSolver:
         if len(links) and self.solid[tuple(links.nodes.T)].any():
             raise ValueError("boundary_links: a link starts at a solid node")
         self.links = links
-        self._links = prepare_links(links, self.shape, self.periodic, self.solid, self.dtype)
+        self._links = prepare_links(links, self.shape, self.periodic, self.solid, self.dtype,
+                                    scheme=wall_scheme)
         self._check_open_faces()
         self._report_mask = ~self.solid & ~plane_mask
         self._opp = _L.opposite.copy()
@@ -113,7 +138,55 @@ class FlowSolver:
                         np.nonzero(_L.c[:, a] == -1)[0].astype(np.int64)) for a in range(3)]
         self._zfill = self.periodic[2]
         self._touch = self._touch_up_entries() if self._zfill else (np.zeros(0, np.int64),) * 3
+        if self.force_magic is not None:
+            self.magic_region = np.zeros(self.shape, np.uint8)
+            self._magic_ok = self._force_magic_allowed()
+            self._magic_box = None
         self.initialize()
+
+    def _force_magic_allowed(self):
+        """uint8 (nx, ny, nz): 1 at fluid nodes farther than :attr:`MAGIC_WALL_LAYERS` - 1
+        (Chebyshev distance) from every wall-link node, 0 elsewhere."""
+        near = np.zeros(self.shape, bool)
+        if len(self.links):
+            near[tuple(self.links.nodes.T)] = True
+            for _ in range(self.MAGIC_WALL_LAYERS - 1):
+                grown = near.copy()
+                for a in range(3):
+                    for d in (1, -1):
+                        sh = np.roll(near, d, axis=a)
+                        if not self.periodic[a]:
+                            sl = [slice(None)] * 3
+                            sl[a] = slice(0, 1) if d == 1 else slice(-1, None)
+                            sh[tuple(sl)] = False
+                        grown |= sh
+                near = grown
+        return (~self.solid & ~near).astype(np.uint8)
+
+    def set_force_magic_box(self, box, margin=None):
+        """Mark :attr:`magic_region` on ``box`` ``((lo0, hi0), (lo1, hi1), (lo2, hi2))``
+        (half-open, e.g. the delta supports of a membrane) grown by ``margin`` nodes
+        (default :attr:`MAGIC_MARGIN`) and clipped to the lattice, except at solid nodes and
+        near walls (:attr:`MAGIC_WALL_LAYERS`); the previous box is cleared. A no-op when
+        the grown box is unchanged, O(box) otherwise.
+
+        The margin is there because in 3-D the membrane's velocity depends on Lambda some
+        nodes beyond its support (in 1-D the force nodes alone suffice): a sphere's radial
+        l = 2 mobility at a = 4 is 9.4 / 4.3 / 3.5 % short of the exact one with margins
+        0 / 4 / 8, against 3.3 % with a uniform ``force_magic`` (3/16: 25 %;
+        docs/validation/capsule_shear.md, "One configuration").
+        """
+        if self.force_magic is None:
+            raise ValueError("set_force_magic_box: the solver was built without force_magic")
+        m = self.MAGIC_MARGIN if margin is None else int(margin)
+        new = tuple((max(0, int(lo) - m), min(n, int(hi) + m)) for (lo, hi), n in zip(box, self.shape))
+        if new == self._magic_box:
+            return
+        if self._magic_box is not None:
+            self.magic_region[tuple(slice(lo, hi) for lo, hi in self._magic_box)] = 0
+        sl = tuple(slice(lo, hi) for lo, hi in new)
+        self.magic_region[sl] = self._magic_ok[sl]
+        self._magic_box = new
 
     # ------------------------------------------------------------------ set-up helpers
     def _set_parameters(self, shape, tau, collision, magic, dtype, solid, periodic, threads):
@@ -417,7 +490,7 @@ class FlowSolver:
     def _bulk_args(self):
         nx, ny, nz = self.shape
         if self.force is not None:
-            fmode = "field"
+            fmode = "field" if getattr(self, "force_magic", None) is None else "fieldlam"
         elif np.any(self.body_force != 0):
             fmode = "uniform"
         else:
@@ -430,6 +503,9 @@ class FlowSolver:
         s = self._scal
         args = (*self.planes, self._mask, fx, fy, fz, tf, nx, ny, nz, s(wa), s(wb), s(self.magic),
                 s(self.body_force[0]), s(self.body_force[1]), s(self.body_force[2]), self._zfill)
+        if fmode == "fieldlam":
+            args += (s(self.model.rates(self.tau, self.force_magic)[1]), s(self.force_magic),
+                     self.magic_region)
         return (self.model.kernel_key, fmode, tmode), args
 
     def step(self, n=1, velocity_out=None):

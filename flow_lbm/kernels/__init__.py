@@ -12,8 +12,12 @@ from ._aux import copy_entries, bouzidi_fill, bouzidi_fill_par, ghost_fill, ghos
 def bulk_kernel(parity, collision, force, tau, dtype, velocity=False):
     """The generated bulk kernel for ('even'|'odd', 'bgk'|'trt', 'none'|'uniform'|'field',
     'scalar'|'field', 'f64'|'f32'), with the velocity-output arguments when ``velocity``;
-    imports the generated module lazily."""
-    from ._bulk import KERNELS
+    imports the generated module lazily. Force mode ``'fieldlam'`` (TRT: a second magic
+    parameter at the nodes the force field acts on) comes from :mod:`._bulk_lam`."""
+    if force == "fieldlam":
+        from ._bulk_lam import KERNELS
+    else:
+        from ._bulk import KERNELS
 
     return KERNELS[(parity, collision, force, tau, dtype, bool(velocity))]
 

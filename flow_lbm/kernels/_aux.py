@@ -93,15 +93,17 @@ def _bouzidi_link(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc, n)
 
 @njit(cache=True)
 def bouzidi_fill(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc):
-    r"""Interpolated bounce-back (Bouzidi, Firdaouss & Lallemand, Phys. Fluids 13, 3452, 2001).
+    r"""Interpolated bounce-back for the wall links (coefficients from
+    :func:`flow_lbm.boundaries.prepare_links`).
 
     For the link from fluid node x along c_i to the wall at x + q c_i, the population that
-    enters x along -c_i is
-      q < 1/2:  f_ibar(x) = 2q f*_i(x) + (1 - 2q) f*_i(x - c_i)
-      q >= 1/2: f_ibar(x) = f*_i(x)/(2q) + (2q - 1)/(2q) f*_ibar(x)
-    written as ca A + cb B + cc C with A = f*_i(x), B = f*_i(x - c_i), C = f*_ibar(x)
-    (q < 1/2 without a fluid node at x - c_i falls back to half-way, ca = 1). q = 1/2 is
-    half-way bounce-back. B is read at ``pbo`` / ``pbe`` (odd_next / not): x - c_i's entry
+    enters x along -c_i is ``f_ibar(x) = ca A + cb B + cc C`` with A = f*_i(x),
+    B = f*_i(x - c_i), C = f*_ibar(x) (post-collision). Default, central linear interpolation
+    (Ginzburg & d'Humieres, Phys. Rev. E 68, 066614, 2003): ca = 1,
+    cb = -cc = (1 - 2q)/(1 + 2q); or Bouzidi, Firdaouss & Lallemand (Phys. Fluids 13, 3452,
+    2001): q < 1/2: f_ibar(x) = 2q A + (1 - 2q) B, q >= 1/2: A/(2q) + (2q - 1)/(2q) C. q = 1/2
+    is half-way bounce-back (ca = 1, cb = cc = 0); without a fluid node at x - c_i, q < 1/2
+    falls back to half-way and q >= 1/2 to the second BFL form. B is read at ``pbo`` / ``pbe`` (odd_next / not): x - c_i's entry
     when that node is fluid, otherwise an entry a fluid node wrote (cb = 0 then, and a solid
     node's value, which nothing keeps finite, must not enter even as 0 * B).
 

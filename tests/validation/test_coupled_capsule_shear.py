@@ -25,8 +25,11 @@ Default suite (about 40 s on 2 shared cores): a = 4 lattice units (258 nodes), C
 (measured 0.13 %), D grows monotonically and lies within 5 % of the boundary-integral curve
 at gamma_dot t = 1, 2, 3 (measured +2.0, -0.1, -0.0 %); lambda = 5 deforms less.
 Slow (``pytest -m slow``, about 15 min): a = 8 (1026 nodes) at Ca = 0.05, 0.1, 0.2
-(Ca_G = 0.15, 0.3, 0.6) to gamma_dot t = 6, the steady D within 5 % of Ramanujan & Pozrikidis
-(measured +3.5, +3.3, +3.0 %), and the self-convergence of D at Ca = 0.05 from a = 4 to 8.
+(Ca_G = 0.15, 0.3, 0.6) to gamma_dot t = 6 in the cross-slot's flow configuration
+(:data:`ONE_CONFIGURATION`: wall-exact Lambda = 3/16 on the lattice, sheet_magic around the
+membrane), the steady D within 4 % of Ramanujan & Pozrikidis (measured in
+docs/validation/paper_scene_flow.json), and the self-convergence of D at Ca = 0.05 from a = 4
+to 8.
 """
 
 from __future__ import annotations
@@ -38,12 +41,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from flow_lbm.collision import WALL_MAGIC
+from flow_lbm.ib import sheet_magic
+
 REFERENCE = Path(__file__).resolve().parents[3] / "shared" / "reference" / "capsule_shear_neohookean"
 if not REFERENCE.is_dir():  # the repository next to shared/ (as on the team's machine)
     REFERENCE = Path("/work/shared/reference/capsule_shear_neohookean")
 
 #: Late-time (steady) D of Ramanujan & Pozrikidis (1998), by Ca = mu gamma_dot a / E_s.
 STEADY_RP = {0.025: 0.150, 0.05: 0.261, 0.1: 0.384, 0.2: 0.500}
+
+#: The cross-slot's default flow configuration (flow.FlowSection.resolved_membrane_magic):
+#: Lambda = 3/16 everywhere but around the membrane, sheet_magic("peskin4") there.
+ONE_CONFIGURATION = {"magic": WALL_MAGIC, "membrane_magic": sheet_magic("peskin4")}
 
 
 def reference_curve(ca_e: float) -> tuple[np.ndarray, np.ndarray]:
@@ -187,9 +197,11 @@ def test_capsule_volume_is_kept(small_run):
 @pytest.mark.slow
 @pytest.mark.parametrize("ca_e", [0.05, 0.1, 0.2])
 def test_steady_deformation_at_radius_8(ca_e):
-    run = run_capsule(capsule_shear_case(radius=8.0, ca_g=3 * ca_e, gamma_t=6.0))
+    d = capsule_shear_case(radius=8.0, ca_g=3 * ca_e, gamma_t=6.0)
+    d["flow"].update(ONE_CONFIGURATION)
+    run = run_capsule(d)
     steady = run["membrane.D_taylor"][run["gamma_t"] >= 5.0].mean()
-    assert abs(steady / STEADY_RP[ca_e] - 1) < 0.05, (ca_e, steady)
+    assert abs(steady / STEADY_RP[ca_e] - 1) < 0.04, (ca_e, steady)
     assert np.abs(run["membrane.volume_change"]).max() < 0.01
 
 

@@ -95,3 +95,36 @@ def test_sheet_magic_values():
     assert sheet_magic("roma3") == pytest.approx(1.173, abs=2e-3)
     with pytest.raises(ValueError, match="unknown delta kernel"):
         sheet_magic("nope")
+
+
+def test_lambda_on_the_force_nodes_only_is_the_uniform_lambda():
+    """Because the Lambda term is local, relaxing only the nodes that carry force with
+    ``Lambda*`` (FlowSolver ``force_magic``) and all others with the wall-exact 3/16 gives
+    the steady state of a uniform ``Lambda*`` (to 1e-9 here), and the sheet moves at its
+    sharp-interface velocity; a pair of opposite sheets keeps the force compact (zero mean)."""
+    n, f, tau = 64, 1e-5, 1.2
+    nu = (tau - 0.5) / 3.0
+    lam = sheet_magic("peskin4")
+    w1 = phi("peskin4", (np.arange(n) - 16.3 + n / 2) % n - n / 2)
+    w2 = phi("peskin4", (np.arange(n) - 48.3 + n / 2) % n - n / 2)
+    force = f * (w1 - w2)
+    assert (force == 0).sum() > n // 2
+    res = {}
+    for name, magic, fm in (("uniform", lam, None), ("region", 3 / 16, lam), ("wall", 3 / 16, None)):
+        s = FlowSolver((2, 2, n), tau, collision="trt", magic=magic, force_field=True, force_magic=fm)
+        s.force[0] = force[None, None, :]
+        if fm is not None:
+            s.magic_region[...] = (force != 0)[None, None, :]
+        old = None
+        for _ in range(400):
+            s.step(500)
+            u = s.velocity()[0, 0, 0, :].copy()
+            if old is not None and np.abs(u - old).max() < 1e-11 * np.abs(u).max():
+                break
+            old = u
+        res[name] = u - u.mean()
+    scale = np.abs(res["uniform"]).max()
+    assert np.abs(res["region"] - res["uniform"]).max() < 1e-9 * scale
+    sharp = 2 * f * n / (8.0 * nu)  # u(z1) - u(z2) of the two sharp sheets
+    assert abs(float((w1 - w2) @ res["region"]) / sharp - 1) < 0.005
+    assert float((w1 - w2) @ res["wall"]) / sharp - 1 < -0.04
