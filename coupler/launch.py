@@ -49,7 +49,7 @@ import numpy as np
 
 from coupler.config import CoupledCase, TransportKind
 from coupler.contract import check_declarations
-from coupler.errors import CaseError
+from coupler.errors import CaseError, InstabilityError
 from coupler.output import RunWriter, check_run_dir, prepare_run_dir, write_resolved_case, \
     write_summary
 from coupler.participant import ParticipantFailed, RunInterrupted, RunTimeout, StopRequested
@@ -722,7 +722,12 @@ def worker_main(role: str, case_path, out_dir, steps: int | None = None,
             if report is not None:
                 report("failed", msg)
         finally:
-            sys.stderr.write(f"[coupler] participant {role!r} failed: {msg}\n{detail}")
+            # a case or instability error is the user's one line (the traceback stays in
+            # failed.<role>.txt); anything unexpected keeps its traceback on the terminal
+            known = isinstance(exc, (CaseError, InstabilityError))
+            sys.stderr.write(f"[coupler] participant {role!r} failed: {msg}\n"
+                             + (f"(details: {out / f'failed.{role}.txt'})\n" if known
+                                else detail))
             sys.stderr.flush()
             world.Abort(1)
         return 1

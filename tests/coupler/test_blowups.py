@@ -144,3 +144,40 @@ def test_spinup_blowup_is_caught_in_the_spinup(tmp_path):
     m = re.search(r"at step (\d+), .*\|u\| = ([.\d]+)", text)
     assert m and 0 < int(m.group(1)) < 2000, text
     assert SPEED_BOUND <= float(m.group(2)) < 0.4, text
+
+
+@pytest.mark.parametrize("transport", ["inprocess", "mpi"])
+def test_blowup_keeps_checkpoint_and_readable_outputs(tmp_path, transport):
+    """After the stiff membrane blows up (membrane force past the bound near step 13-20) the run
+    folder still holds a complete checkpoint set of a step before the failure, every HDF5
+    output opens and holds only frames up to the last good step, and summary.json says
+    ``"status": "failed"`` naming the membrane."""
+    import json
+
+    import h5py
+
+    case = tmp_path / "case.toml"
+    case.write_text("\n".join([
+        "[coupling]", "steps = 60", f'transport = "{transport}"', "plots = false",
+        "checkpoint_every = 4",
+        "[flow]", 'scene = "shear"', "shape = [24, 20, 24]", "shear_rate = 2e-3", "tau = 0.55",
+        "output_every = 4",
+        "[membrane]", 'law = "skalak"', "G_s = 5.0", "output_every = 4",
+        "[membrane.mesh]", 'kind = "octahedron"', "refinement = 2", "radius = 5.0",
+        "center = [12.0, 10.0, 11.5]", ""]))
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "coupler", "run", str(case), "--out", str(out),
+                           "--quiet"], capture_output=True, text=True, cwd=tmp_path,
+                          env=dict(os.environ, NUMBA_NUM_THREADS="1"), timeout=300)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    step = int(re.search(r"at step (\d+)", proc.stderr).group(1))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and summary["failed_role"] == "membrane", summary
+    from coupler.checkpoint import checkpoint_entry
+
+    saved = {checkpoint_entry(out / "checkpoints", role)["step"] for role in ("flow", "membrane")}
+    assert len(saved) == 1 and 0 < min(saved) <= step, saved
+    for name, group in (("flow", "fields"), ("membrane", "mesh")):
+        with h5py.File(out / f"{name}.h5") as f:
+            frames = sorted(int(k) for k in f[group] if k.isdigit())
+        assert frames and max(frames) <= step, (name, frames)
