@@ -26,7 +26,7 @@ from coupler.groups import (CrossSlotGroups, expand_case, faxen_speed_ratio, gro
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "cases" / "paper"
 CASES = ("re0.4", "re40", "re80")
-PEAK = 2.09626  # u_max / U of the square duct (shared/reference/README.md)
+PEAK = 2.09626  # u_max / U of the square duct (tests/data/README.md)
 CS = math.sqrt(1.0 / 3.0)
 
 

@@ -8,7 +8,7 @@ is a neo-Hookean membrane (no bending, no membrane viscosity), viscosity ratio 1
 
 Capillary number: ``Ca_G = mu gamma_dot a / G_s`` (G_s the surface shear modulus, the
 project's and the damage study's convention). The boundary-integral references
-(Ramanujan & Pozrikidis 1998, ../shared/reference/) use ``Ca = mu gamma_dot a / E_s`` with
+(Ramanujan & Pozrikidis 1998, tests/data/) use ``Ca = mu gamma_dot a / E_s`` with
 ``E_s = 3 G_s``: ``Ca_G = 3 Ca``. Reynolds number ``Re = gamma_dot a^2 / nu``.
 
 Deformation: the Taylor parameter ``D = (L - B)/(L + B)`` of the ellipsoid with the same
@@ -44,9 +44,8 @@ import pytest
 from flow_lbm.collision import WALL_MAGIC
 from flow_lbm.ib import sheet_magic
 
-REFERENCE = Path(__file__).resolve().parents[3] / "shared" / "reference" / "capsule_shear_neohookean"
-if not REFERENCE.is_dir():  # the repository next to shared/ (as on the team's machine)
-    REFERENCE = Path("/work/shared/reference/capsule_shear_neohookean")
+#: Digitised reference curves (sources in tests/data/README.md).
+REFERENCE = Path(__file__).resolve().parents[1] / "data"
 
 #: Late-time (steady) D of Ramanujan & Pozrikidis (1998), by Ca = mu gamma_dot a / E_s.
 STEADY_RP = {0.025: 0.150, 0.05: 0.261, 0.1: 0.384, 0.2: 0.500}

@@ -9,7 +9,7 @@ order (a jump, with hysteresis). The sweep goes up in Re by continuation (each R
 the previous steady state plus a small swirl that seeds the asymmetric branch); ``Re_c`` is
 where the order parameter jumps (:func:`locate_critical_re`, +- half the Re spacing), and the
 zero of a line through ``(omega_z W/U)^2`` against Re is reported beside it.
-Literature (``../shared/reference/README.md``): Re_c ~ 40-43 for aspect ratio 1 (reference
+Literature (``tests/data/README.md``): Re_c ~ 40-43 for aspect ratio 1 (reference
 study: onset above Re ~ 43; Haward et al. 20 < Re_c < 100 over aspect ratios 0.4-3.9).
 
 Outlets: pressure (density 1; nothing else anchors the density in runs this long, see

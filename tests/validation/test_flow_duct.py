@@ -1,6 +1,6 @@
 """Square duct, body-force driven, periodic along x, walls off the nodes (interpolated
 bounce-back, the default central linear interpolation) against the series solution of
-../shared/reference/README.md: relative L2 error at 8, 16, 32 nodes across, observed order
+tests/data/README.md: relative L2 error at 8, 16, 32 nodes across, observed order
 >= 1.8, flow rate within 0.5 % at 32; half-way bounce-back as the baseline; the wall does not
 move with tau at fixed Lambda; the cross-slot's flow configuration (a membrane Lambda region,
 none here) is the wall-exact duct.

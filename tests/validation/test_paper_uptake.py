@@ -2,7 +2,7 @@
 a sphere of radius a = 10 with membrane permeability P = 3e-4 and inner diffusivity
 D = 7.81e-4 (D3Q7: tau = 4 D + 1/2 = 0.50312, close to 1/2), outside held at c_inf = 1, fixed
 and carried by a uniform flow, against the series of Crank sec. 6.3 with L = P a / D = 3.84
-(the study prints L = P/D; ../shared/seed/NOTES.md). Samples at t D/a^2 = 0.02, 0.05, 0.1,
+(the study prints L = P/D; tests/data/README.md). Samples at t D/a^2 = 0.02, 0.05, 0.1,
 0.2, 0.3 (c-bar 0.16 to 0.85). The study gives no speed for the moving sphere: u = 5e-4
 carries it 19 lattice units (about its diameter) over the curve. Figures:
 docs/validation/paper_validations.md."""

@@ -1,5 +1,5 @@
 """Uptake into a fixed permeable sphere held at c_inf outside, against the analytic series
-(Crank sec. 6.3, root equation 1 - z cot z = L, L = P a / D; ../shared/reference/README.md),
+(Crank sec. 6.3, root equation 1 - z cot z = L, L = P a / D; tests/data/README.md),
 and the same sphere carried by a uniform flow. Figures: docs/validation/transport_sphere.md."""
 
 import functools
