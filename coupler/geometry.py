@@ -22,7 +22,7 @@ families then see one and the same point set, so the flags and the cuts are cons
 ends of every reported cut link have opposite flags (tested). Distance fractions are reported
 relative to the unperturbed nodes and clipped into ``(0, 1)``.
 
-The mesh must be closed and oriented counter-clockwise seen from outside (docs/TEAM_NOTES.md);
+The mesh must be closed and oriented counter-clockwise seen from outside (docs/ARCHITECTURE.md);
 parts of it outside the lattice are simply ignored (no periodic wrap).
 """
 

@@ -1,7 +1,7 @@
 """Closed triangle meshes of the membrane: subdivided polyhedra projected on a sphere, meshio input,
 and the closedness / orientation checks every mesh passes before it is used.
 
-Convention (docs/TEAM_NOTES.md): positions (N, 3) float64, triangles (M, 3) int64, counter-clockwise
+Convention (docs/ARCHITECTURE.md): positions (N, 3) float64, triangles (M, 3) int64, counter-clockwise
 seen from outside, so that ``(x1 - x0) x (x2 - x0)`` points outwards.
 """
 
