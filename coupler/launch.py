@@ -330,7 +330,7 @@ def _run_inprocess(case, participants, out, progress, limit, restart=False):
                                     on_step=on_step, timeout_s=limit or None,
                                     grace_s=STOP_GRACE_S,
                                     checkpoint_every=case.coupling.checkpoint_every,
-                                    restart=restart)
+                                    restart=restart, progress=progress)
         except (StopRequested, KeyboardInterrupt) as exc:
             signals.quiet()
             bar.close("interrupted")
@@ -688,7 +688,7 @@ def worker_main(role: str, case_path, out_dir, steps: int | None = None,
                                  threads=case.threads()[role], out_dir=out, recorder=rec,
                                  on_step=on_step,
                                  checkpoint_every=case.coupling.checkpoint_every,
-                                 restart=restart)
+                                 restart=restart, progress=not quiet)
         bar.close()
         report("finishing", f"finishing after step {n}", n)
         result.summary[f"{role}.process_threads"] = int(os.environ.get("NUMBA_NUM_THREADS", 0))

@@ -87,6 +87,9 @@ class Context:
         so initialize may skip work whose result it replaces (a spin-up) and must not
         write again what the earlier run wrote (the first frame of its output files:
         :func:`coupler.output.resume_run_writer` keeps the earlier frames up to ``k``).
+    progress : bool
+        Whether the participant may report the progress of long work of its own on stderr
+        (the flow's spin-up); False under ``--quiet``.
     """
 
     role: str
@@ -97,6 +100,7 @@ class Context:
     plan: Plan
     link: object = None
     restart_step: int | None = None
+    progress: bool = False
 
     def output_buffer(self, name: str, step: int):
         """An array the participant may fill with its write of ``name`` at ``step``
@@ -268,7 +272,7 @@ def _check_outputs(plan: Plan, role: str, where: str, outputs, expected) -> dict
 def run_participant(participant: Participant, link, nsteps: int, scheme=Scheme.SERIAL, *,
                     threads: int = 1, out_dir=None, recorder=None,
                     on_step: Callable[[int], None] | None = None, checkpoint_every: int = 0,
-                    restart: bool = False) -> Result:
+                    restart: bool = False, progress: bool = False) -> Result:
     """The standard loop of one participant.
 
     initialize -> for each step, for each of its stages: read inputs, advance,
@@ -294,6 +298,8 @@ def run_participant(participant: Participant, link, nsteps: int, scheme=Scheme.S
         ``(s + 1) % checkpoint_every == 0`` (:mod:`coupler.restart`); 0: never.
     restart : bool
         Continue from this participant's checkpoint in ``out_dir/checkpoints``.
+    progress : bool
+        :attr:`Context.progress`: the participant may report long work of its own.
 
     Returns
     -------
@@ -328,19 +334,20 @@ def run_participant(participant: Participant, link, nsteps: int, scheme=Scheme.S
                        restart_step=None if restored is None else restored.step)
     try:
         return _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step,
-                     timings, t_start, int(checkpoint_every), restored)
+                     timings, t_start, int(checkpoint_every), restored, progress)
     finally:
         if recorder is not None:
             recorder.close()
 
 
 def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, timings, t_start,
-          every=0, restored=None):
+          every=0, restored=None, progress=False):
     role = participant.role
     first = 0 if restored is None else restored.step
     context = Context(role=role, nsteps=int(nsteps), scheme=plan.scheme, threads=int(threads),
                       out_dir=None if out_dir is None else Path(out_dir), plan=plan, link=link,
-                      restart_step=None if restored is None else first)
+                      restart_step=None if restored is None else first,
+                      progress=bool(progress))
 
     fields = timings.setdefault("fields", {})
 

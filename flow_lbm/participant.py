@@ -84,6 +84,7 @@ from coupler.caseio import build, require
 from coupler.contract import Declaration
 from coupler.errors import SPEED_BOUND, CaseError, InstabilityError
 from coupler.participant import Participant
+from coupler.progress import Progress
 
 __all__ = ["FlowParticipant", "FlowSection", "macroscopic_velocity"]
 
@@ -615,12 +616,16 @@ def support_box(x, width, shape, periodic):
     """Index box ``((lo0, hi0), (lo1, hi1), (lo2, hi2))`` (half-open) covering the delta
     supports of the points ``x`` (N, 3) for a kernel of ``width`` 2, 3 or 4: the support of
     X along an axis is ``ceil(X - w/2) .. ceil(X - w/2) + w - 1``, inside
-    ``[floor(X) - w//2, floor(X) + (w + 1)//2]``. Clipped to the lattice; the whole axis
-    where the supports cross a periodic boundary."""
+    ``[ceil(X - w/2), floor(X + w/2)]``, the box of the union of the supports. That bound
+    is mirror-symmetric (the box of the mirror image of ``x`` about a node or a half-node
+    plane is the mirror image of the box), which a symmetric scene needs wherever the box
+    decides something (the membrane's TRT Lambda region, :meth:`FlowSolver.set_force_magic_box`).
+    Clipped to the lattice; the whole axis where the supports cross a periodic boundary."""
     box = []
+    half = 0.5 * width
     for a in range(3):
-        lo = int(math.floor(x[:, a].min())) - width // 2
-        hi = int(math.floor(x[:, a].max())) + (width + 1) // 2 + 1
+        lo = int(math.ceil(x[:, a].min() - half))
+        hi = int(math.floor(x[:, a].max() + half)) + 1
         if lo < 0 or hi > shape[a]:
             lo, hi = max(lo, 0), min(hi, shape[a])
             if periodic[a]:
@@ -858,13 +863,19 @@ class FlowParticipant(Participant):
         macroscopic_velocity(s, u)
         what = "flow velocity (spin-up)"
         speed = self._scan(u, None, s.time_step, what)
+        context = getattr(self, "context", None)
+        bar = Progress(n, "flow spin-up", enabled=bool(getattr(context, "progress", False)))
+        total, done = n, 0
         while n > 0:
             m = min(n, self._interval(speed))
             # the last collision writes the velocity it used: no separate pass
             self._step_solver(m, velocity_out=u)
             face_velocity(s, u)
             n -= m
+            done += m
             speed = self._scan(u, None, s.time_step - 1, what)
+            bar.update(done, f"|u|max {speed:.3g}")
+        bar.close(f"done (|u|max {speed:.3g})" if done == total else "stopped")
 
     def _interval(self, speed):
         """:func:`check_interval` from ``speed`` or the scene's reference speed, whichever is

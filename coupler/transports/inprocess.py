@@ -111,7 +111,7 @@ class ThreadLink(Link):
 def run_inprocess(participants, nsteps, scheme="serial", *, threads=None, out_dir=None,
                   recorders=None, on_step=None, grace_s: float = 5.0,
                   timeout_s: float | None = None, checkpoint_every: int = 0,
-                  restart: bool = False) -> list:
+                  restart: bool = False, progress: bool = False) -> list:
     """Run participants coupled in this process.
 
     Parameters
@@ -135,6 +135,8 @@ def run_inprocess(participants, nsteps, scheme="serial", *, threads=None, out_di
         Checkpoint every participant each this many steps into ``out_dir``; 0: never.
     restart : bool
         Continue from the checkpoints in ``out_dir`` (:mod:`coupler.restart`).
+    progress : bool
+        Participants may report long work of their own (the flow's spin-up) on stderr.
 
     Returns
     -------
@@ -177,7 +179,7 @@ def run_inprocess(participants, nsteps, scheme="serial", *, threads=None, out_di
                 p, ThreadLink(hub, p.role), nsteps, scheme, threads=threads.get(p.role, 1),
                 out_dir=out_dir, recorder=recorders.get(p.role),
                 on_step=None if on_step is None else (lambda s, r=p.role: stepped(r, s)),
-                checkpoint_every=checkpoint_every, restart=restart)
+                checkpoint_every=checkpoint_every, restart=restart, progress=progress)
         except BaseException as exc:
             hub.fail(p.role, exc)
 

@@ -78,3 +78,26 @@ def test_restarted_run_estimates_from_the_steps_it_computes(clock):
     assert _left(first) == pytest.approx(0.2 * (1000 - done), rel=0.05)
     assert lines[-1] == "coupled run: done, 100 steps in 23 s (until the first step 3.2 s, " \
                         "then 200 ms per step)"
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_spin_up_is_shown(tmp_path, capsys, quiet):
+    """A real coupled cross-slot (12 across, flow alone) spins up 300 steps: the progress
+    shows the spin-up with its largest speed and a closing line, and prints nothing with
+    the progress off (--quiet)."""
+    from coupler.config import case_from_dict
+    from coupler.launch import run_case
+
+    case = case_from_dict({
+        "coupling": {"steps": 3, "transport": "inprocess", "plots": False},
+        "flow": {"scene": "crossslot", "resolution": 12, "arm_length": 2.0, "u_mean": 0.02,
+                 "tau": 0.6, "spinup_steps": 300, "background": "off"}})
+    run_case(case, tmp_path / "out", progress=not quiet)
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("flow spin-up:")]
+    if quiet:
+        assert lines == [], err
+        return
+    assert lines[-1].startswith("flow spin-up: done (|u|max 0.0") and "300 steps" in lines[-1]
+    counts = [int(m.group(1)) for ln in lines if (m := re.match(r"flow spin-up: (\d+)/300", ln))]
+    assert counts and counts == sorted(counts) and counts[-1] == 300, lines
