@@ -66,7 +66,7 @@ def our_mlups(case, shape, dtype, threads, collision, steps, repeats):
 
 # ----------------------------------------------------------------------------- lbmpy
 def lbmpy_kernel(shape, dtype, threads, omega):
-    """lbmpy 2.0's D3Q19 TRT kernel in its fair configuration (see shared/reference/PEERS.md):
+    """lbmpy 2.0's D3Q19 TRT kernel in its fair configuration (lbmpy's fastest CPU set-up):
     compressible, cse_global, fzyx layout, AVX-512 SIMD, OpenMP, inner stride one, 64-byte
     aligned arrays, pull streaming between two fields. Returns (callable step, info)."""
     import pystencils as ps

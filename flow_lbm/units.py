@@ -1,6 +1,6 @@
 """From the dimensionless groups of a flow case to lattice values.
 
-Definitions (the reference study's, ``../shared/DESIGN.md``):
+Definitions (the reference study's, Lu, Yu & Sui 2024; docs/ARCHITECTURE.md):
 
 * ``Re = 2 rho U l / mu = U W / nu`` with ``U`` the mean inlet (duct) speed, ``W = 2 l`` the
   channel width and ``nu = mu / rho`` the kinematic viscosity;
@@ -10,7 +10,7 @@ Definitions (the reference study's, ``../shared/DESIGN.md``):
 * lattice viscosity ``nu = c_s^2 (tau - 1/2)`` with ``c_s^2 = 1/3`` (D3Q19);
 * Mach number ``Ma = u_max / c_s`` with ``u_max = (u_max/u_mean) U`` the peak speed of the
   fully developed square-duct profile, ``u_max/u_mean = 2.09626``
-  (``../shared/reference/README.md``).
+  (``tests/data/README.md``).
 
 Given the resolution and any two of (``Re``, ``U``, ``tau`` or ``nu``) the third follows. Given
 ``Re`` alone, :func:`lattice_units` takes the preferred relaxation time (``tau = 0.8`` by

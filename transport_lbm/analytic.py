@@ -51,7 +51,7 @@ def sphere_uptake(t, radius: float, diffusivity: float, permeability: float, n: 
     """Volume-averaged concentration inside a sphere held at ``c_inf = 1`` outside, empty at t = 0.
 
     ``c-bar/c_inf = 1 - sum_n 6 L^2 exp(-z_n^2 D t / a^2) / (z_n^2 (z_n^2 + L (L - 1)))``,
-    ``L = P a / D`` (../shared/reference/README.md; Crank sec. 6.3).
+    ``L = P a / D`` (tests/data/README.md; Crank sec. 6.3).
 
     Parameters
     ----------

@@ -1,8 +1,8 @@
 """The D3Q7 velocity set, declared as data.
 
 Directions (reference study, Appendix A, eq. 26): 0 rest, 1 +x, 2 -x, 3 +y, 4 -y, 5 +z, 6 -z.
-Weights w_0 = 1/4, w_1..6 = 1/8; sound speed c_s^2 = sum_i w_i c_ix^2 = 1/4 (not 1/3: see
-../shared/seed/NOTES.md), so D = c_s^2 (tau_g - 1/2) = (tau_g - 1/2)/4 in lattice units.
+Weights w_0 = 1/4, w_1..6 = 1/8; sound speed c_s^2 = sum_i w_i c_ix^2 = 1/4 (not 1/3, the
+D3Q19 value), so D = c_s^2 (tau_g - 1/2) = (tau_g - 1/2)/4 in lattice units.
 """
 
 from __future__ import annotations

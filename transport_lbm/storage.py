@@ -1,7 +1,7 @@
 """Population storage: one 3-D array per direction, each with a one-node halo, and plane starts
 staggered by 64 bytes.
 
-Why (../shared/reference/PEERS.md, measured on this machine): separate arrays let LLVM prove the
+Why (measured with D3Q19 and D3Q7 test kernels on a 2-core AVX-512 machine): separate arrays let LLVM prove the
 streams do not alias, so the inner (z) loop vectorises; plane sizes that are multiples of 4 KiB put
 all streams in the same cache sets, which a 64-byte offset per plane avoids.
 """
