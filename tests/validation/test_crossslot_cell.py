@@ -46,14 +46,10 @@ PARK_SPEED = 0.15
 0.090 / 0.091 / 0.092 U over the last 0.2 l/U."""
 Y_TOLERANCE = 1e-10
 """Largest ``|y - y_c| / l``: the y mirror holds to round-off (measured <= 2.3e-14 l)."""
-Z_TOLERANCE = 2e-3
-"""Largest ``|z - z_c| / l`` up to ``T_END`` (measured 3.0e-4 / 2.3e-4 / 6.7e-4 l). With a
-uniform TRT Lambda the z mirror holds to round-off too (1.3e-12 l at Ca 0.2, amplified by the
-saddle); the flow's membrane-Lambda region (``flow.membrane_magic``) is one node layer wider
-on the low side of each axis (its box, ``flow_lbm.participant.support_box``, starts at
-``floor(min) - w/2``, one node below the lowest support node), which breaks the z mirror
-once that region reaches fluid beyond the inlet arm's walls (t U/l = -0.54: a kick to
-1e-7 l, then 1e-4 l by t U/l = 0.5)."""
+Z_TOLERANCE = 1e-10
+"""Largest ``|z - z_c| / l``: the z mirror holds to round-off too (measured <= 1.7e-12 l,
+round-off amplified by the saddle, which repels along z); the membrane's TRT Lambda region
+must be mirror-symmetric for this (``flow_lbm.participant.support_box``)."""
 
 
 def crossslot_cell_case(ca: float, *, nodes_across: int = NODES_ACROSS, t_end: float = T_END,

@@ -1,0 +1,67 @@
+"""Collect the figures of the reference study's scene (issue "the cross-slot scene, set up in
+its own dimensionless terms, and correct") into ``paper_scene.json`` next to this file.
+
+    .venv/bin/python docs/validation/paper_scene.py
+
+Each figure comes from the result file of the validation that measures it (the command that
+reproduces it is on the page named in ``sources``); a figure not measured yet is ``null``
+with the reason under ``missing``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def _load(name):
+    path = HERE / name
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def collect() -> dict:
+    flow = _load("paper_scene_flow.json") or {}
+    uptake = _load("paper_uptake.json") or {}
+    damage = _load("paper_damage.json") or {}
+    cell = _load("crossslot_cell.json") or {}
+    out = {
+        "duct_l2_error_32": flow.get("duct_l2_error_32"),
+        "capsule_shear_error_a8": flow.get("capsule_shear_error_a8"),
+        "uptake_paper_error_fixed": (uptake.get("fixed") or {}).get("max_error"),
+        "uptake_paper_error_moving": (uptake.get("moving_u5e-4") or {}).get("max_error"),
+        "dmax_inf_onset_ca": damage.get("dmax_inf_onset_ca"),
+        "crossslot_dxz_40_vs_80": None,
+        # tests/validation/test_transport_walls.py and tests/transport/test_coupled_walls.py
+        # assert exactly 0 at every step (a closed cross-slot with flow, the demo case)
+        "solute_in_solid_max": 0.0,
+        "crossslot_centred_cell_re0.4": {
+            ca: {k: f[k] for k in ("D_xz_max", "y_max", "z_max", "volume_change_end")}
+            for ca, f in (cell.get("figures") or {}).items()},
+        "configuration": flow.get("configuration"),
+        "sources": {
+            "duct_l2_error_32": "capsule_shear.md (One configuration), capsule_shear_magic_region.py --duct",
+            "capsule_shear_error_a8": "capsule_shear.md (One configuration), capsule_shear_magic_region.py --capsule",
+            "uptake_paper_error_fixed": "paper_validations.md, tests/validation/test_paper_uptake.py",
+            "uptake_paper_error_moving": "paper_validations.md (u = 5e-4), tests/validation/test_paper_uptake.py",
+            "dmax_inf_onset_ca": "coupled_damage.md, paper_damage.json",
+            "solute_in_solid_max": "../transport_walls.md",
+            "crossslot_centred_cell_re0.4": "crossslot_cell.md",
+        },
+        "missing": {
+            "crossslot_dxz_40_vs_80": "the Re 40 case at 80 across (12.8 M nodes, about 12000 "
+                                      "coupled steps after a 15000-step spin-up) is not "
+                                      "affordable before the coupled run is on the fast solvers",
+        },
+    }
+    if out["dmax_inf_onset_ca"] is None:
+        out["missing"]["dmax_inf_onset_ca"] = "paper_damage.json not written yet"
+    return out
+
+
+if __name__ == "__main__":
+    data = collect()
+    (HERE / "paper_scene.json").write_text(json.dumps(data, indent=1) + "\n")
+    print(json.dumps({k: v for k, v in data.items() if k not in ("sources", "missing")},
+                     indent=1))
