@@ -4,6 +4,8 @@
 
     python -m coupler run CASE.toml --out DIR [--transport inprocess|mpi] [--force | --restart]
     python -m coupler replay CASE.toml --role membrane --recording RUN/interface --out DIR
+    python -m coupler sweep CASE.toml --set case.ca=0.1,0.2 --set case.eta=0,10 --out DIR
+                                          # [--jobs N] [--restart]: coupler.sweep
     python -m coupler contract            # the interface contract as a table
     python -m coupler plan CASE.toml      # groups and lattice values (a case in groups),
                                           # participants, threads and the mpiexec line
@@ -43,6 +45,22 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--verify", choices=("raise", "report", "off"), default="raise")
     rep.add_argument("--steps", type=int, default=None)
     rep.add_argument("--force", action="store_true")
+    sw = sub.add_parser("sweep", help="run a case over the product of key values (coupler.sweep)")
+    sw.add_argument("case", help="base case file, or a sweep file with a [sweep] table")
+    sw.add_argument("--set", action="append", metavar="KEY=V1,V2,...",
+                    help="a dotted case key and its values (repeat for more keys)")
+    sw.add_argument("--out", required=True, help="sweep folder")
+    sw.add_argument("--jobs", type=int, default=None,
+                    help="points side by side (default: cores // cores per run)")
+    sw.add_argument("--transport", choices=("inprocess", "mpi"), default=None)
+    sw.add_argument("--restart", action="store_true",
+                    help="continue the sweep in --out (completed points are skipped)")
+    sw.add_argument("--retry-failed", action="store_true", help="run failed points again")
+    sw.add_argument("--outputs", default=None,
+                    help="columns: NAME, NAME:max|min|mean|final, summary.KEY (comma separated)")
+    sw.add_argument("--max-points", type=int, default=None,
+                    help="run at most this many points now (the others stay for --restart)")
+    sw.add_argument("--no-plots", action="store_true", help="no plots/<output>.png")
     sub.add_parser("contract", help="print the interface contract")
     pl = sub.add_parser("plan", help="print what `run` would start")
     pl.add_argument("case")
@@ -74,6 +92,10 @@ def main(argv=None) -> int:
 
             print(describe())
             return 0
+        if args.command == "sweep":
+            from coupler.sweep import sweep_main
+
+            return sweep_main(args)
         from coupler.config import load_case
 
         case = load_case(args.case, steps=getattr(args, "steps", None))
