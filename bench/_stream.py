@@ -1,10 +1,24 @@
-"""STREAM-like memory bandwidth measured with numba in the benchmark's own process.
+"""STREAM-like memory bandwidth measured with numba in the benchmark's own process, and the
+machine description every result file carries.
 
-Every benchmark divides its throughput by a ceiling derived from these figures, measured in the
-same run and with the same thread count. STREAM's convention is kept: the best of the repeats,
-since a busy neighbour on a shared machine only ever slows a run down.
+Every benchmark divides its throughput by the ceiling of its own access pattern, derived from
+these figures, measured in the same run and with the same thread count:
+
+* in place (``inplace_GBs``): ``a[i] = s * a[i]``, a read-modify-write of one array, 2 x itemsize
+  bytes per element, no write-allocate -- the pattern of the AA (in-place) flow kernels;
+* two arrays (``triad_GBs_with_write_allocate``): ``a[i] = b[i] + s * c[i]`` counting the read of
+  the destination line an ordinary store costs (numba and lbmpy emit ordinary stores), 4 x
+  itemsize bytes per element -- the pattern of the kernels that read one population array and
+  write another (the transport's pull step, lbmpy's stream-collide).
+
+STREAM's convention is kept: the best of the repeats, since a busy neighbour on a shared machine
+only ever slows a run down (a kernel figure above its ceiling therefore means the ceiling is
+wrong: too few threads, an array that fits in cache, or a pattern that pays traffic the kernel
+does not).
 """
 
+import os
+import platform
 import time
 
 import numba
@@ -45,18 +59,253 @@ def bandwidth(n, threads, repeats, dtype=np.float64):
 
     ``*_with_write_allocate`` counts the read of the destination line that an ordinary store
     costs (what a two-array lattice-Boltzmann kernel pays); ``inplace_GBs`` is the rate of a
-    read-modify-write of one array (what the in-place AA kernels pay).
+    read-modify-write of one array (what the in-place AA kernels pay). ``threads`` in the result
+    is :func:`numba.get_num_threads` while the kernels ran.
     """
     numba.set_num_threads(threads)
+    ran = numba.get_num_threads()
     a = np.ones(n, dtype)
     b = np.ones(n, dtype)
     c = np.ones(n, dtype)
     _copy(a, b), _triad(a, b, c, 0.5), _inplace(a, 1.0)
+    # copy_GBs* are informative only: LLVM may turn the copy loop into memcpy, whose
+    # non-temporal stores skip the write-allocate; the ceilings use triad and in place
     t_copy = min(times(lambda: _copy(a, b), repeats))
     t_triad = min(times(lambda: _triad(a, b, c, 0.5), repeats))
     t_in = min(times(lambda: _inplace(a, 1.0), repeats))
     gb = n * np.dtype(dtype).itemsize / 1e9
-    return {"threads": threads, "n": n, "dtype": np.dtype(dtype).name,
+    return {"threads": ran, "n": n, "bytes_per_array": n * np.dtype(dtype).itemsize,
+            "dtype": np.dtype(dtype).name,
             "copy_GBs": 2 * gb / t_copy, "copy_GBs_with_write_allocate": 3 * gb / t_copy,
             "triad_GBs": 3 * gb / t_triad, "triad_GBs_with_write_allocate": 4 * gb / t_triad,
             "inplace_GBs": 2 * gb / t_in}
+
+
+# ----------------------------------------------------------------------------- the kernels' own patterns
+# The same streams as the lattice-Boltzmann kernels (one array per population plane, passed as
+# separate arguments as the kernels do so that LLVM vectorises), with trivial arithmetic: a
+# kernel's ceiling in MLUPS is then the plane length over the time of one pass (a scaled copy,
+# not a plain one, which LLVM may turn into memcpy with non-temporal stores: no write-allocate). More concurrent
+# streams can reach a higher bandwidth than STREAM's one or three (more hardware prefetch
+# streams in flight), so these bound a kernel more tightly from above than the one-array figures.
+@njit(parallel=True, cache=True)
+def _inplace19(a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12, a13, a14, a15, a16, a17,
+               a18, s):
+    for i in prange(a0.shape[0]):
+        a0[i] = s * a0[i]
+        a1[i] = s * a1[i]
+        a2[i] = s * a2[i]
+        a3[i] = s * a3[i]
+        a4[i] = s * a4[i]
+        a5[i] = s * a5[i]
+        a6[i] = s * a6[i]
+        a7[i] = s * a7[i]
+        a8[i] = s * a8[i]
+        a9[i] = s * a9[i]
+        a10[i] = s * a10[i]
+        a11[i] = s * a11[i]
+        a12[i] = s * a12[i]
+        a13[i] = s * a13[i]
+        a14[i] = s * a14[i]
+        a15[i] = s * a15[i]
+        a16[i] = s * a16[i]
+        a17[i] = s * a17[i]
+        a18[i] = s * a18[i]
+
+
+@njit(parallel=True, cache=True)
+def _copy19(a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12, a13, a14, a15, a16, a17, a18,
+            b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11, b12, b13, b14, b15, b16, b17, b18, s):
+    for i in prange(a0.shape[0]):
+        b0[i] = s * a0[i]
+        b1[i] = s * a1[i]
+        b2[i] = s * a2[i]
+        b3[i] = s * a3[i]
+        b4[i] = s * a4[i]
+        b5[i] = s * a5[i]
+        b6[i] = s * a6[i]
+        b7[i] = s * a7[i]
+        b8[i] = s * a8[i]
+        b9[i] = s * a9[i]
+        b10[i] = s * a10[i]
+        b11[i] = s * a11[i]
+        b12[i] = s * a12[i]
+        b13[i] = s * a13[i]
+        b14[i] = s * a14[i]
+        b15[i] = s * a15[i]
+        b16[i] = s * a16[i]
+        b17[i] = s * a17[i]
+        b18[i] = s * a18[i]
+
+
+@njit(parallel=True, cache=True)
+def _pull7(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, ux, uy, uz, tau, s):
+    for i in prange(f0.shape[0]):
+        w = s * (ux[i] + uy[i] + uz[i] + tau[i])
+        g0[i] = f0[i] + w
+        g1[i] = f1[i] + w
+        g2[i] = f2[i] + w
+        g3[i] = f3[i] + w
+        g4[i] = f4[i] + w
+        g5[i] = f5[i] + w
+        g6[i] = f6[i] + w
+
+
+@njit(parallel=True, cache=True)
+def _pull7_mask(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, ux, uy, uz, tau, mask, s):
+    for i in prange(f0.shape[0]):
+        w = s * (ux[i] + uy[i] + uz[i] + tau[i]) * mask[i]
+        g0[i] = f0[i] + w
+        g1[i] = f1[i] + w
+        g2[i] = f2[i] + w
+        g3[i] = f3[i] + w
+        g4[i] = f4[i] + w
+        g5[i] = f5[i] + w
+        g6[i] = f6[i] + w
+
+def planes(count, m, dtype):
+    """``count`` arrays of ``m`` elements in one allocation, their starts staggered by 64 bytes
+    (planes whose size is a multiple of 4 KiB would otherwise map to the same cache sets, as the
+    solvers' padded planes avoid)."""
+    step = 64 // np.dtype(dtype).itemsize
+    buf = np.ones(count * (m + step), dtype)
+    return [buf[q * (m + step):q * (m + step) + m] for q in range(count)]
+
+
+def pattern_ceilings(m, threads, repeats, dtype, patterns=("inplace19", "copy19")):
+    """MLUPS ceilings of the kernels' own access patterns over planes of ``m`` nodes (best of
+    ``repeats``): ``inplace19`` the D3Q19 AA kernel (19 planes read and written in place,
+    2 x 19 x itemsize B per node), ``copy19`` a D3Q19 two-buffer kernel (19 planes read, 19
+    others written with ordinary stores: 3 x 19 x itemsize B counting write-allocate),
+    ``pull7`` the D3Q7 two-buffer step (7 + 4 planes read, 7 written: 25 x itemsize B),
+    ``pull7_mask`` the same plus a uint8 mask (the hybrid kernel)."""
+    numba.set_num_threads(threads)
+    ran = numba.get_num_threads()
+    out = {"threads": ran, "nodes": m, "dtype": np.dtype(dtype).name}
+    item = np.dtype(dtype).itemsize
+    for name in patterns:
+        if name == "inplace19":
+            a = planes(19, m, dtype)
+            fn, nbytes = (lambda: _inplace19(*a, 1.0)), 2 * 19 * item
+        elif name == "copy19":
+            a = planes(38, m, dtype)
+            fn, nbytes = (lambda: _copy19(*a, 1.0)), 3 * 19 * item
+        elif name == "pull7":
+            a = planes(18, m, dtype)
+            fn, nbytes = (lambda: _pull7(*a, 0.0)), 25 * item
+        elif name == "pull7_mask":
+            a = planes(18, m, dtype)
+            mask = np.ones(m, np.uint8)
+            fn, nbytes = (lambda: _pull7_mask(*a, mask, 0.0)), 25 * item + 1
+        else:
+            raise ValueError(name)
+        fn()
+        t = min(times(fn, repeats))
+        out[f"{name}_mlups"] = m / t / 1e6
+        out[f"{name}_GBs"] = m * nbytes / t / 1e9
+        del a
+    return out
+
+
+def best_of(*runs):
+    """Per-figure maximum of several results of one measurement (``*_GBs``, ``*_mlups`` and
+    ``*_write_allocate`` keys), e.g. one taken before and one after a benchmark's kernels."""
+    out = dict(runs[0])
+    for r in runs[1:]:
+        for k, v in r.items():
+            if k.endswith(("_GBs", "_mlups", "_write_allocate")):
+                out[k] = max(out[k], v)
+    return out
+
+
+def cpu_model():
+    """The processor's model name (``/proc/cpuinfo``, else py-cpuinfo, else ``platform``)."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    try:
+        import cpuinfo
+
+        return cpuinfo.get_cpu_info().get("brand_raw") or platform.processor()
+    except ImportError:
+        return platform.processor()
+
+
+def machine():
+    """What the figures were measured on: CPU model, family/model/stepping, vector extensions,
+    last-level cache, cores, numba's thread count, and the load average at the call (the machine
+    may be shared: a load above the core count means the figures are to be re-measured)."""
+    info = {"cpu_model": cpu_model(), "cpus": os.cpu_count(), "platform": platform.platform(),
+            "numba": numba.__version__, "numba_threads": numba.config.NUMBA_NUM_THREADS,
+            "numpy": np.__version__}
+    fields = {}
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if not line.strip():
+                    break
+                k, _, v = line.partition(":")
+                fields[k.strip()] = v.strip()
+    except OSError:
+        pass
+    for key in ("vendor_id", "cpu family", "model", "stepping"):
+        if key in fields:
+            info[key.replace(" ", "_")] = fields[key]
+    flags = set(fields.get("flags", "").split())
+    info["simd"] = [f for f in ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl")
+                    if f in flags]
+    try:
+        base = "/sys/devices/system/cpu/cpu0/cache"
+        caches = {}
+        for idx in sorted(os.listdir(base)):
+            if idx.startswith("index"):
+                with open(f"{base}/{idx}/level") as a, open(f"{base}/{idx}/type") as b, \
+                        open(f"{base}/{idx}/size") as c:
+                    caches[f"L{a.read().strip()}{b.read().strip()[0].lower()}"] = c.read().strip()
+        info["caches"] = caches
+    except OSError:
+        pass
+    info["load_average"] = list(os.getloadavg())
+    return info
+
+
+class ThreadProbe:
+    """Records the numba thread count that a solver's step actually runs with.
+
+    The solvers enter ``coupler._numba_env.numba_threads(n)`` around their kernels; this wraps
+    that name in the given solver modules and records :func:`numba.get_num_threads` inside it,
+    so a benchmark row's ``threads`` is what ran, not what was asked for. :meth:`take` returns
+    (and clears) the counts seen since the last call.
+    """
+
+    def __init__(self, *modules):
+        from contextlib import contextmanager
+
+        self._seen = []
+        for m in modules:
+            orig = getattr(m, "numba_threads", None)
+            if orig is None:
+                continue
+
+            @contextmanager
+            def wrapped(n, _orig=orig):
+                with _orig(n):
+                    self._seen.append(numba.get_num_threads())
+                    yield
+
+            m.numba_threads = wrapped
+
+    def take(self):
+        seen = sorted(set(self._seen))
+        self._seen.clear()
+        return seen
+
+
+def geomean(xs):
+    """Geometric mean of positive numbers (None for an empty list)."""
+    xs = [float(x) for x in xs]
+    return float(np.exp(np.mean(np.log(xs)))) if xs else None

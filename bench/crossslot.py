@@ -275,6 +275,8 @@ def main(argv=None):
                 ib_mask = ~cs.solid
             del s
     res["lattice_shape"] = list(shape)
+    res["machine"] = bf.machine()
+    res["cpu_model"] = res["machine"]["cpu_model"]
     res["fluid_nodes"] = fluid
     res["fluid_fraction"] = fluid / int(np.prod(shape))
     tmax = thread_list[-1]

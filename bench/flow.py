@@ -1,21 +1,33 @@
-"""Flow-solver benchmark: memory bandwidth, our step's MLUPS, lbmpy's generated kernel, and the
-duct's run time against its error -- all in one run.
+"""Flow-solver benchmark: our D3Q19 step against lbmpy's generated kernel, each beside the
+memory-bandwidth ceiling of its own access pattern, and the duct's run time against its error --
+all measured in one process.
 
-    .venv/bin/python bench/flow.py            # full (the lead runs it on a quiet machine)
-    .venv/bin/python bench/flow.py --quick    # tiny sizes, seconds; writes *_quick files
+    .venv/bin/python bench/flow.py            # full (figures to quote need a quiet machine)
+    .venv/bin/python bench/flow.py --quick    # tiny sizes (in cache), seconds; *_quick files
 
-Writes bench/results/flow.json (flow_quick.json with --quick): ``roofline_fraction`` and
-``speedup_vs_lbmpy`` for the best float64 configuration on 2 threads, plus every
-configuration's figures; bench/results/flow_duct_error.csv and .png (the run-time/error table).
+Configurations: box 128^3 (periodic) and duct 200 x 80 x 80 (Bouzidi walls at offset 0.25,
+periodic along x, body force) x TRT and BGK x float64 and float32 x 1 and 2 threads. For each,
+our step and lbmpy 2.0's kernel (TRT, or SRT beside our BGK; the fair configuration of
+shared/reference/PEERS.md: a periodic box of the same size, kernel only) are timed interleaved
+(ours, lbmpy, ours, lbmpy, ...), ``repeats`` rounds of ``steps`` steps; MLUPS are medians, the
+ratio ``speedup_vs_lbmpy`` is the median of the per-round ratios.
 
-Bytes per lattice update: our AA kernel reads and writes each of the 19 populations once in
-place, 19 * 2 * 8 = 304 B (float64) / 152 B (float32), no write-allocate. lbmpy streams
-between two arrays with ordinary stores: 19 * 3 * 8 = 456 B counting the write-allocate read.
-Limits (MLUPS) from the bandwidths measured here, in this process:
-  limit_rw      = triad bandwidth (counting write-allocate) / (19 * 2 * itemsize)  [the issue's ~137]
-  limit_inplace = in-place update bandwidth / (19 * 2 * itemsize)                  [stricter, for AA]
-  limit_2buf    = triad bandwidth (counting write-allocate) / (19 * 3 * itemsize)  [lbmpy-type kernels]
-``roofline_fraction`` divides by limit_rw; ``roofline_fraction_inplace`` by limit_inplace.
+Ceilings (bench/_stream.py, same thread count and dtype, the best of the measurements before
+and after the kernels, arrays far beyond the last-level cache), each the larger of a one-array
+STREAM estimate and a pattern kernel with the same 19 plane streams and trivial arithmetic:
+
+* ours, the AA kernel (the populations updated in place, no write-allocate):
+  ``limit_inplace_mlups = max(in-place GB/s / (19 * 2 * itemsize), inplace19 MLUPS)``
+  (304 B per update in float64);
+* lbmpy (pull between two arrays with ordinary stores, which pay the write-allocate read):
+  ``limit_two_buffer_mlups = max(triad GB/s counting write-allocate / (19 * 3 * itemsize),
+  copy19 MLUPS)`` (456 B per update in float64).
+
+A best-round figure above its ceiling is listed under ``ceiling_violations`` (the ceiling is then
+wrong and the run is not to be quoted). Headlines are over every configuration, never the best:
+``speedup_vs_lbmpy_geomean`` / ``_worst``, ``inplace_fraction_geomean`` / ``_worst``, with the
+full table in ``configurations``; ``cpu_model`` and the load average (start and end) are recorded.
+Writes bench/results/flow.json (flow_quick.json with --quick), flow_duct_error.csv and .png.
 """
 
 from __future__ import annotations
@@ -24,7 +36,6 @@ import argparse
 import csv
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -35,48 +46,53 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import flow_lbm.solver as _flow_solver  # noqa: E402
 from flow_lbm.geometry import duct, square_duct_flow_rate  # noqa: E402
 from flow_lbm.solver import FlowSolver  # noqa: E402
-from _stream import bandwidth, times  # noqa: E402
+from _stream import ThreadProbe, bandwidth, best_of, geomean, machine, pattern_ceilings, times  # noqa: E402,F401
 
 RESULTS = ROOT / "bench" / "results"
 Q = 19
+TAU = 0.8
+PROBE = ThreadProbe(_flow_solver)
 
 
-# ----------------------------------------------------------------------------- bandwidth
 def median_time(fn, repeats):
     return float(np.median(times(fn, repeats)))
 
 
 # ----------------------------------------------------------------------------- our kernel
-def our_mlups(case, shape, dtype, threads, collision, steps, repeats):
+def our_solver(case, shape, dtype, threads, collision):
+    """Our solver for one configuration, warmed up (kernels compiled or loaded from cache)."""
     if case == "duct":
         d = duct(shape[1], shape[0], 0.25)
-        s = FlowSolver(d.shape, 0.8, collision, dtype=dtype, boundary_links=d.links, periodic=d.periodic,
+        s = FlowSolver(d.shape, TAU, collision, dtype=dtype, boundary_links=d.links, periodic=d.periodic,
                        body_force=(1e-6, 0, 0), threads=threads)
     else:
-        s = FlowSolver(shape, 0.8, collision, dtype=dtype, threads=threads)
-    s.step(2)  # compile / load from cache
-    t = median_time(lambda: s.step(steps), repeats)
-    mlups = s.lattice_updates_per_step * steps / t / 1e6
-    s.check_finite()
-    del s
-    return mlups
+        s = FlowSolver(shape, TAU, collision, dtype=dtype, threads=threads)
+    s.step(2)
+    return s
 
 
 # ----------------------------------------------------------------------------- lbmpy
-def lbmpy_kernel(shape, dtype, threads, omega):
-    """lbmpy 2.0's D3Q19 TRT kernel in its fair configuration (lbmpy's fastest CPU set-up):
-    compressible, cse_global, fzyx layout, AVX-512 SIMD, OpenMP, inner stride one, 64-byte
-    aligned arrays, pull streaming between two fields. Returns (callable step, info)."""
+def lbmpy_kernel(shape, dtype, threads, method, omega=1 / TAU):
+    """lbmpy 2.0's D3Q19 kernel in its fair configuration (see shared/reference/PEERS.md):
+    TRT (magic number 3/16) or SRT, compressible, cse_global, fzyx layout, SIMD (the best target
+    pystencils finds), OpenMP with ``threads`` threads, inner stride one, 64-byte aligned
+    arrays, pull streaming between two fields. Returns (callable step(n), info)."""
     import pystencils as ps
     from lbmpy import LBMConfig, LBMOptimisation, LBStencil, Method, Stencil
     from lbmpy.creationfunctions import create_lb_ast
     from lbmpy.relaxationrates import relaxation_rate_from_magic_number
 
     dt = "float64" if dtype == np.float64 else "float32"
-    lbm_config = LBMConfig(stencil=LBStencil(Stencil.D3Q19), method=Method.TRT,
-                           relaxation_rates=[omega, relaxation_rate_from_magic_number(omega)], compressible=True)
+    if method == "trt":
+        lbm_config = LBMConfig(stencil=LBStencil(Stencil.D3Q19), method=Method.TRT,
+                               relaxation_rates=[omega, relaxation_rate_from_magic_number(omega)],
+                               compressible=True)
+    else:
+        lbm_config = LBMConfig(stencil=LBStencil(Stencil.D3Q19), method=Method.SRT,
+                               relaxation_rate=omega, compressible=True)
     opt = LBMOptimisation(cse_global=True, field_layout="fzyx", field_size=tuple(shape))
     cfg = ps.CreateKernelConfig(target=ps.Target.auto_cpu(), default_dtype=dt)
     cfg.cpu.openmp.enable = True
@@ -111,13 +127,55 @@ def lbmpy_kernel(shape, dtype, threads, omega):
 
     step(2)
     assert np.isfinite(bufs[0][1:-1, 1:-1, 1:-1]).all()
-    return step, {"build_s": build, "target": str(ps.Target.auto_cpu())}
+    return step, {"build_s": build, "target": str(ps.Target.auto_cpu()), "omp_threads": int(threads),
+                  "method": "TRT" if method == "trt" else "SRT"}
 
 
-def lbmpy_mlups(shape, dtype, threads, steps, repeats, omega=1 / 0.8):
-    step, info = lbmpy_kernel(shape, dtype, threads, omega)
-    t = median_time(lambda: step(steps), repeats)
-    return int(np.prod(shape)) * steps / t / 1e6, info
+def have_lbmpy():
+    try:
+        import lbmpy  # noqa: F401
+        import pystencils  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+# ----------------------------------------------------------------------------- one configuration
+def measure(case, shape, dtype, threads, collision, steps, repeats, with_lbmpy):
+    """Our step and lbmpy's, interleaved, for one configuration: medians, bests, per-round ratio."""
+    numba.set_num_threads(threads)
+    s = our_solver(case, shape, dtype, threads, collision)
+    nodes = s.lattice_updates_per_step
+    lb_step = info = None
+    if with_lbmpy:
+        lb_step, info = lbmpy_kernel(shape, dtype, threads, collision)
+        lb_nodes = int(np.prod(shape))
+    PROBE.take()
+    t_ours, t_lb = [], []
+    for _ in range(repeats):
+        numba.set_num_threads(threads)
+        t0 = time.perf_counter()
+        s.step(steps)
+        t_ours.append(time.perf_counter() - t0)
+        if lb_step is not None:
+            t0 = time.perf_counter()
+            lb_step(steps)
+            t_lb.append(time.perf_counter() - t0)
+    ran = PROBE.take() or [numba.get_num_threads()]
+    s.check_finite()
+    del s
+    ours = [nodes * steps / t / 1e6 for t in t_ours]
+    rec = {"case": case, "shape": list(shape), "collision": collision, "dtype": np.dtype(dtype).name,
+           "threads_requested": threads, "threads": ran[0] if len(ran) == 1 else ran,
+           "updates_per_step": int(nodes), "steps": steps, "repeats": repeats,
+           "ours_mlups": float(np.median(ours)), "ours_mlups_best": float(max(ours))}
+    if lb_step is not None:
+        lb = [lb_nodes * steps / t / 1e6 for t in t_lb]
+        rec.update({"lbmpy_method": info["method"], "lbmpy_mlups": float(np.median(lb)),
+                    "lbmpy_mlups_best": float(max(lb)), "lbmpy_threads": info["omp_threads"],
+                    "lbmpy_target": info["target"], "lbmpy_build_s": info["build_s"],
+                    "speedup_vs_lbmpy": float(np.median(np.array(ours) / np.array(lb)))})
+    return rec
 
 
 # ----------------------------------------------------------------------------- duct error table
@@ -146,11 +204,35 @@ def duct_error(n, offset, collision, tau, threads, u_max=0.02, decay=3.0):
 
 
 # ----------------------------------------------------------------------------- main
+def ceilings(rec, bw, pat):
+    """Ceilings of both access patterns for ``rec``'s dtype and threads (the larger of the
+    one-array STREAM estimate and the 19-plane pattern), fractions, and violations."""
+    item = np.dtype(rec["dtype"]).itemsize
+    in_stream = bw["inplace_GBs"] * 1e9 / (Q * 2 * item) / 1e6
+    tb_stream = bw["triad_GBs_with_write_allocate"] * 1e9 / (Q * 3 * item) / 1e6
+    lim_in = max(in_stream, pat["inplace19_mlups"])
+    lim_2b = max(tb_stream, pat["copy19_mlups"])
+    rec.update({"bytes_per_update": Q * 2 * item, "limit_inplace_mlups": lim_in,
+                "limit_inplace_stream_mlups": in_stream, "limit_inplace_19planes_mlups": pat["inplace19_mlups"],
+                "inplace_fraction": rec["ours_mlups"] / lim_in, "limit_two_buffer_mlups": lim_2b,
+                "limit_two_buffer_stream_mlups": tb_stream, "limit_two_buffer_19planes_mlups": pat["copy19_mlups"]})
+    bad = []
+    if rec["ours_mlups_best"] > lim_in:
+        bad.append(f"ours {rec['ours_mlups_best']:.1f} > in-place limit {lim_in:.1f}")
+    if "lbmpy_mlups" in rec:
+        rec.update({"lbmpy_bytes_per_update": Q * 3 * item,
+                    "lbmpy_two_buffer_fraction": rec["lbmpy_mlups"] / lim_2b})
+        if rec["lbmpy_mlups_best"] > lim_2b:
+            bad.append(f"lbmpy {rec['lbmpy_mlups_best']:.1f} > two-buffer limit {lim_2b:.1f}")
+    return bad
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true",
-                    help="tiny sizes (in cache: figures meaningless), lbmpy on the box only; results *_quick.*")
-    ap.add_argument("--no-lbmpy", action="store_true", help="skip lbmpy (not installed)")
+                    help="tiny sizes (in cache: figures meaningless); results *_quick.*")
+    ap.add_argument("--no-lbmpy", action="store_true", help="skip lbmpy")
+    ap.add_argument("--no-duct-error", action="store_true", help="skip the duct run-time/error table")
     args = ap.parse_args(argv)
     quick = args.quick
     suffix = "_quick" if quick else ""
@@ -158,88 +240,122 @@ def main(argv=None):
     max_threads = numba.config.NUMBA_NUM_THREADS
     thread_list = sorted({1, min(2, max_threads)})
     repeats = 3 if quick else 7
+    with_lbmpy = not args.no_lbmpy and have_lbmpy()
+    if not args.no_lbmpy and not with_lbmpy:
+        print("lbmpy not installed: skipping it (pip install -e '.[bench]')")
 
-    out = {"quick": quick, "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                                       "numba_threads": max_threads, "numba": numba.__version__}}
-    # 1. bandwidth
-    nbw = 2**20 if quick else 2**26  # full: 3 x 512 MiB arrays, far beyond the last-level cache
-    bw = {t: bandwidth(nbw, t, repeats) for t in thread_list}
-    out["bandwidth"] = list(bw.values())
-    for t, b in bw.items():
-        print(f"bandwidth {t} thread(s): copy {b['copy_GBs']:.1f} GB/s, triad {b['triad_GBs']:.1f} "
-              f"({b['triad_GBs_with_write_allocate']:.1f} with write-allocate), in place {b['inplace_GBs']:.1f}")
+    info = machine()
+    out = {"quick": quick, "cpu_model": info["cpu_model"], "machine": info,
+           "load_average_start": info["load_average"]}
+    print(f"cpu {info['cpu_model']} ({info['cpus']} cpus), load average {info['load_average']}")
+    # 1. bandwidth, before the kernels (and again after them: the ceiling is the best of both)
+    nbw = 2**20 if quick else 2**25  # full: 256 MiB per array, far beyond the last-level cache
+    npl = 2**14 if quick else 2**21  # full: 19 planes of 2 Mi nodes, 304 MiB in float64
+    dtypes = (np.float64, np.float32)
+
+    def measure_ceilings():
+        return ({t: bandwidth(nbw, t, repeats) for t in thread_list},
+                {(t, np.dtype(d).name): pattern_ceilings(npl, t, repeats, d) for t in thread_list for d in dtypes})
+
+    bw0, pat0 = measure_ceilings()
 
     # 2. configurations
     if quick:
-        cases = {"box128": ("box", (16, 16, 16)), "duct200x80x80": ("duct", (24, 12, 12))}
+        cases = {"box": (16, 16, 16), "duct": (24, 12, 12)}
         steps = 4
     else:
-        cases = {"box128": ("box", (128, 128, 128)), "duct200x80x80": ("duct", (200, 80, 80)),
-                 "box200": ("box", (200, 200, 200))}
+        cases = {"box": (128, 128, 128), "duct": (200, 80, 80)}
         steps = 10
     configs = []
-    have_lbmpy = not args.no_lbmpy
-    if have_lbmpy:
-        try:
-            import lbmpy  # noqa: F401
-        except ImportError:
-            print("lbmpy not installed: skipping it (pip install 'lbmpy==2.0.*' 'pystencils==2.0.*' py-cpuinfo)")
-            have_lbmpy = False
-    for name, (kind, shape) in cases.items():
-        for dtype in (np.float64, np.float32):
-            item = np.dtype(dtype).itemsize
+    for case, shape in cases.items():
+        for dtype in dtypes:
             for t in thread_list:
-                if name == "box200" and t == 1:
-                    continue
-                b = bw[t]
-                lim_rw = b["triad_GBs_with_write_allocate"] * 1e9 / (Q * 2 * item) / 1e6
-                lim_in = b["inplace_GBs"] * 1e9 / (Q * 2 * item) / 1e6
-                lim_2b = b["triad_GBs_with_write_allocate"] * 1e9 / (Q * 3 * item) / 1e6
-                rec = {"case": name, "shape": list(shape), "dtype": np.dtype(dtype).name, "threads": t,
-                       "bytes_per_update": Q * 2 * item, "limit_rw_mlups": lim_rw,
-                       "limit_inplace_mlups": lim_in, "limit_two_buffer_mlups": lim_2b}
                 for coll in ("trt", "bgk"):
-                    m = our_mlups(kind, shape, dtype, t, coll, steps, repeats)
-                    rec[f"ours_{coll}_mlups"] = m
-                rec["ours_mlups"] = rec["ours_trt_mlups"]
-                rec["roofline_fraction"] = rec["ours_mlups"] / lim_rw
-                rec["roofline_fraction_inplace"] = rec["ours_mlups"] / lim_in
-                if have_lbmpy and name != "box200" and not (quick and name != "box128"):
-                    lshape = shape  # lbmpy runs a periodic-box kernel (bulk only) of the same size
-                    lm, info = lbmpy_mlups(lshape, dtype, t, steps, repeats)
-                    rec.update({"lbmpy_trt_mlups": lm, "lbmpy_bytes_per_update": Q * 3 * item,
-                                "lbmpy_build_s": info["build_s"], "lbmpy_target": info["target"],
-                                "speedup_vs_lbmpy": rec["ours_mlups"] / lm})
-                configs.append(rec)
-                print(f"{name:14s} {rec['dtype']:8s} {t} thr: ours TRT {rec['ours_trt_mlups']:7.1f} "
-                      f"BGK {rec['ours_bgk_mlups']:7.1f} MLUPS, limit {lim_rw:6.1f} (rw) / {lim_in:6.1f} (in place), "
-                      f"fraction {rec['roofline_fraction']:.2f}"
-                      + (f", lbmpy {rec['lbmpy_trt_mlups']:6.1f}, ours/lbmpy {rec['speedup_vs_lbmpy']:.2f}"
-                         if "lbmpy_trt_mlups" in rec else ""))
+                    configs.append(measure(case, shape, dtype, t, coll, steps, repeats, with_lbmpy))
+                    r = configs[-1]
+                    print(f"{case:5s} {str(tuple(shape)):16s} {coll} {r['dtype']:8s} {r['threads']} thr: "
+                          f"ours {r['ours_mlups']:7.1f} MLUPS"
+                          + (f", lbmpy {r['lbmpy_method']} {r['lbmpy_mlups']:7.1f}, ratio {r['speedup_vs_lbmpy']:.2f}"
+                             if "lbmpy_mlups" in r else ""), flush=True)
+    bw1, pat1 = measure_ceilings()
+    bw = {t: best_of(bw0[t], bw1[t]) for t in thread_list}
+    pat = {k: best_of(pat0[k], pat1[k]) for k in pat0}
+    out["bandwidth_runs"] = {"before": list(bw0.values()), "after": list(bw1.values())}
+    out["bandwidth"] = list(bw.values())
+    out["pattern_ceilings_runs"] = {"before": list(pat0.values()), "after": list(pat1.values())}
+    out["pattern_ceilings"] = list(pat.values())
+    for t, b in bw.items():
+        print(f"bandwidth {t} thread(s): in place {b['inplace_GBs']:.1f} GB/s, triad {b['triad_GBs']:.1f} "
+              f"({b['triad_GBs_with_write_allocate']:.1f} with write-allocate), copy {b['copy_GBs']:.1f}")
+    for p in pat.values():
+        print(f"19-plane patterns {p['threads']} thread(s) {p['dtype']}: in place {p['inplace19_mlups']:.1f} MLUPS "
+              f"({p['inplace19_GBs']:.1f} GB/s), two-buffer {p['copy19_mlups']:.1f} MLUPS ({p['copy19_GBs']:.1f} GB/s)")
+    violations = []
+    for r in configs:
+        for v in ceilings(r, bw[r["threads_requested"]], pat[(r["threads_requested"], r["dtype"])]):
+            violations.append(f"{r['case']} {r['collision']} {r['dtype']} {r['threads']} thr: {v}")
     out["configurations"] = configs
-    best = [c for c in configs if c["dtype"] == "float64" and c["threads"] == max(thread_list)
-            and "speedup_vs_lbmpy" in c]
-    if not best:
-        best = [c for c in configs if c["dtype"] == "float64" and c["threads"] == max(thread_list)]
-    best = max(best, key=lambda c: c["ours_mlups"])
-    out["best_float64"] = {k: best[k] for k in ("case", "threads", "ours_mlups", "limit_rw_mlups",
-                                                 "limit_inplace_mlups", "roofline_fraction",
-                                                 "roofline_fraction_inplace") if k in best}
-    out["roofline_fraction"] = best["roofline_fraction"]
-    out["roofline_fraction_inplace"] = best["roofline_fraction_inplace"]
-    out["speedup_vs_lbmpy"] = best.get("speedup_vs_lbmpy")
+    out["ceiling_violations"] = violations
+    wrong_threads = [r for r in configs if r["threads"] != r["threads_requested"]]
+    out["thread_mismatches"] = len(wrong_threads)
+
+    # headlines over every configuration
+    frac = [r["inplace_fraction"] for r in configs]
+    out["inplace_fraction_geomean"] = geomean(frac)
+    out["inplace_fraction_worst"] = min(frac)
+    worst = min(configs, key=lambda r: r["inplace_fraction"])
+    out["inplace_fraction_worst_config"] = {k: worst[k] for k in ("case", "collision", "dtype", "threads")}
+    if with_lbmpy:
+        ratio = [r["speedup_vs_lbmpy"] for r in configs]
+        out["speedup_vs_lbmpy_geomean"] = geomean(ratio)
+        out["speedup_vs_lbmpy_worst"] = min(ratio)
+        worst = min(configs, key=lambda r: r["speedup_vs_lbmpy"])
+        out["speedup_vs_lbmpy_worst_config"] = {k: worst[k] for k in ("case", "collision", "dtype", "threads")}
+        out["lbmpy_two_buffer_fraction_geomean"] = geomean(r["lbmpy_two_buffer_fraction"] for r in configs)
+    out["headline_basis"] = (
+        f"over all {len(configs)} configurations (box/duct x TRT/BGK x float64/float32 x "
+        f"{'/'.join(map(str, thread_list))} threads): inplace_fraction = our median MLUPS / "
+        "in-place limit (the larger of in-place STREAM GB/s / (19*2*itemsize) and the 19-plane in-place "
+        "pattern's MLUPS, best of before and after the kernels); speedup_vs_lbmpy = median over interleaved rounds of "
+        "ours / lbmpy (TRT beside TRT, SRT beside BGK; lbmpy on a periodic box of the same size)")
+    print(f"{'case':5s} {'coll':4s} {'dtype':8s} thr {'ours':>7s} {'limit':>7s} {'frac':>5s} "
+          f"{'lbmpy':>7s} {'ratio':>5s}")
+    for r in configs:
+        print(f"{r['case']:5s} {r['collision']:4s} {r['dtype']:8s} {r['threads']!s:>3s} {r['ours_mlups']:7.1f} "
+              f"{r['limit_inplace_mlups']:7.1f} {r['inplace_fraction']:5.2f} "
+              + (f"{r['lbmpy_mlups']:7.1f} {r['speedup_vs_lbmpy']:5.2f}" if "lbmpy_mlups" in r else ""))
 
     # 3. duct: run time against error
-    ns = (8,) if quick else (8, 16, 32, 64)
-    rows = []
-    for coll, tau in (("trt", 1.0), ("bgk", 0.8)):
-        for offset in (0.25, 0.5):
-            for n in ns:
-                r = duct_error(n, offset, coll, tau, max(thread_list))
-                rows.append(r)
-                print(f"duct n={n:3d} offset={offset} {coll}: {r['steps']:6d} steps {r['wall_s']:8.2f} s "
-                      f"L2 {r['l2_error']:.3e} flow rate {r['flow_rate_error']:.2e}")
-    out["duct_error"] = rows
+    if not args.no_duct_error:
+        ns = (8,) if quick else (8, 16, 32, 64)
+        rows = []
+        for coll, tau in (("trt", 1.0), ("bgk", 0.8)):
+            for offset in (0.25, 0.5):
+                for n in ns:
+                    r = duct_error(n, offset, coll, tau, max(thread_list))
+                    rows.append(r)
+                    print(f"duct n={n:3d} offset={offset} {coll}: {r['steps']:6d} steps {r['wall_s']:8.2f} s "
+                          f"L2 {r['l2_error']:.3e} flow rate {r['flow_rate_error']:.2e}")
+        out["duct_error"] = rows
+        write_duct_error(rows, suffix)
+
+    out["load_average_end"] = list(os.getloadavg())
+    if max(out["load_average_start"][0], out["load_average_end"][0]) > 1.5:
+        out["note"] = ("measured on a loaded machine (load average above 1.5 on 2 cores): "
+                       "re-measure on a quiet machine before quoting absolute figures")
+    json_path = RESULTS / f"flow{suffix}.json"
+    json_path.write_text(json.dumps(out, indent=2))
+    print(f"inplace_fraction geomean {out['inplace_fraction_geomean']:.3f} worst {out['inplace_fraction_worst']:.3f}"
+          + (f"; speedup_vs_lbmpy geomean {out['speedup_vs_lbmpy_geomean']:.3f} worst "
+             f"{out['speedup_vs_lbmpy_worst']:.3f}" if with_lbmpy else ""))
+    if violations:
+        print("CEILING VIOLATIONS (the ceiling is wrong, do not quote):\n  " + "\n  ".join(violations))
+    if wrong_threads:
+        print(f"{len(wrong_threads)} configurations ran on another thread count than requested")
+    print(f"load average start {out['load_average_start']}, end {out['load_average_end']}; wrote {json_path}")
+
+
+def write_duct_error(rows, suffix):
     csv_path = RESULTS / f"flow_duct_error{suffix}.csv"
     with open(csv_path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
@@ -267,12 +383,7 @@ def main(argv=None):
         fig.savefig(RESULTS / f"flow_duct_error{suffix}.png", dpi=120)
     except ImportError:
         print("matplotlib missing: no plot")
-
-    json_path = RESULTS / f"flow{suffix}.json"
-    json_path.write_text(json.dumps(out, indent=2))
-    print(f"roofline_fraction {out['roofline_fraction']:.3f} (in place {out['roofline_fraction_inplace']:.3f}), "
-          f"speedup_vs_lbmpy {out['speedup_vs_lbmpy']}")
-    print(f"wrote {json_path}, {csv_path}")
+    print(f"wrote {csv_path}")
 
 
 if __name__ == "__main__":

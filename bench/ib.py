@@ -205,6 +205,10 @@ def main(argv=None):
                       "fraction_of_step": coupler[str(tmax)]["step_s"] / t_step}
     res["ib_fraction_of_step"] = res["kernels"]["peskin4"]["fraction_of_step"]
     res["quick"] = args.quick
+    from _stream import machine
+
+    res["machine"] = machine()
+    res["cpu_model"] = res["machine"]["cpu_model"]
     dest = Path(__file__).resolve().parent / "results" / ("ib_quick.json" if args.quick else "ib.json")
     dest.parent.mkdir(parents=True, exist_ok=True)
     dest.write_text(json.dumps(res, indent=2) + "\n")

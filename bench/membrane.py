@@ -33,6 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from membrane_fem.laws import get_law  # noqa: E402
+from _stream import cpu_model  # noqa: E402
 from membrane_fem.mesh import octahedron_sphere  # noqa: E402
 from membrane_fem.solver import DamageParams, Membrane  # noqa: E402
 from membrane_fem.viscosity import update_coefficients, viscous_update  # noqa: E402
@@ -104,8 +105,10 @@ def main(argv=None):
         "numba_total_ms": res["numba"]["total_ms"], "skfem_total_ms": res["skfem"]["total_ms"],
         "goal_numba_total_ms": 2.0, "numba_threads": 1,
         "per_backend": res,
+        "cpu_model": cpu_model(),
         "machine": {"python": platform.python_version(), "processor": platform.processor(),
-                    "cpu_count": os.cpu_count(), "load_avg": list(os.getloadavg())},
+                    "cpu_model": cpu_model(), "cpu_count": os.cpu_count(),
+                    "load_avg": list(os.getloadavg())},
         "timing": "median of repetitions (min also given), milliseconds per call",
     }
     path = Path(args.out)

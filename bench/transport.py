@@ -6,15 +6,25 @@ Usage::
     .venv/bin/python bench/transport.py            # full (quiet machine)
     .venv/bin/python bench/transport.py --quick    # seconds, smoke test
 
-Writes bench/results/transport.json (``--quick``: bench/results/transport_quick.json) with
-``roofline_fraction`` (hybrid... see ``roofline_basis``) and ``membrane_bc_ms``.
+Writes bench/results/transport.json (``--quick``: bench/results/transport_quick.json) with the
+step table, its headlines and ``membrane_bc_ms``.
 
-Bandwidth ceiling: a STREAM-like triad ``a = b + s c`` in the same process and thread count;
-its rate counts 4 streams (the write-allocate read included). The D3Q7 two-buffer pull step
-moves per node 7 reads + 7 writes (+ 7 write-allocate reads) of populations plus 3 velocity
-components and 1 relaxation time read: ``(21 + 4) * itemsize`` bytes (200 B in float64).
-The hybrid kernel pulls c(t+1) one x-slice ahead in the same pass (a per-thread ring buffer in
-cache) and takes c(t) from the planes it reads, so it moves the same streams plus a uint8 mask.
+Ceiling, the two-array pattern (bench/_stream.py), measured in the same process with the same
+thread count and dtype, before and after the step rows (the best of both): the larger of a
+STREAM-like triad ``a = b + s c`` over 256 MiB arrays, whose rate counts 4 streams (the
+write-allocate read included: numba emits ordinary stores), divided by the bytes below, and a
+pattern kernel with the step's own streams (7 + 4 planes read, 7 written, + the mask for the
+hybrid) and trivial arithmetic over planes of the box's size. The D3Q7 two-buffer pull step moves per node 7 reads + 7 writes
+(+ 7 write-allocate reads) of populations plus 3 velocity components and 1 relaxation time:
+``(21 + 4) * itemsize`` bytes (200 B in float64) for BGK. The hybrid kernel (the default) pulls
+c(t+1) one x-slice ahead in the same pass (a per-thread ring buffer in cache) and takes c(t) from
+the planes it reads, so it moves the same streams plus a uint8 mask: ``25 * itemsize + 1``.
+``fraction`` = median MLUPS / ceiling; a best-of-repeats figure above its ceiling is listed under
+``ceiling_violations`` (the ceiling is then wrong). Headlines over every configuration (hybrid
+and BGK x float64/float32 x 1/2 threads), never the best: ``hybrid_fraction_worst`` /
+``_geomean``, ``bgk_fraction_worst``, ``hybrid_float32_over_float64`` per thread count. Each
+row's ``threads`` is the numba thread count the solver's step ran with (recorded inside it).
+``cpu_model`` and the load average (start and end) are recorded.
 
 ``before_after`` (full mode, and ``--quick``) times, in the same process and interleaved, the
 former step sequence (separate density pass + two c fields for the hybrid scheme, a full serial
@@ -26,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -36,28 +47,35 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import transport_lbm.solver as _transport_solver  # noqa: E402
 from transport_lbm.meshes import octasphere  # noqa: E402
 from transport_lbm.solver import TransportSolver  # noqa: E402
-from _stream import bandwidth, times  # noqa: E402
+from _stream import ThreadProbe, bandwidth, best_of, geomean, machine, pattern_ceilings, times  # noqa: E402
+
+PROBE = ThreadProbe(_transport_solver)
 
 
 def _median_time(fn, repeats):
     return float(np.median(times(fn, repeats)))
 
 
-def triad_gbs(n, dtype, repeats):
-    """Triad bandwidth counting write-allocate, GB/s (see bench/_stream.py)."""
-    return bandwidth(n, numba.get_num_threads(), repeats, dtype)["triad_GBs_with_write_allocate"]
-
-
-def step_mlups(shape, collision, dtype, steps, repeats):
-    s = TransportSolver(shape, 0.05, collision=collision, dtype=dtype, check_interval=0)
+def step_row(shape, collision, dtype, threads, steps, repeats):
+    """Median and best MLUPS of ``step(steps)`` with ``threads`` threads, and the thread count the
+    step ran with."""
+    numba.set_num_threads(threads)
+    s = TransportSolver(shape, 0.05, collision=collision, dtype=dtype, check_interval=0,
+                        threads=threads)
     rng = np.random.default_rng(1)
     s.set_velocity(0.02 * rng.standard_normal((3,) + shape))
     s.set_concentration(1.0)
     s.step(2)
-    t = _median_time(lambda: s.step(steps), repeats)
-    return np.prod(shape) * steps / t / 1e6
+    PROBE.take()
+    ts = times(lambda: s.step(steps), repeats)
+    ran = PROBE.take()
+    nodes = int(np.prod(shape)) * steps
+    return {"threads_requested": threads, "threads": ran[0] if len(ran) == 1 else ran,
+            "dtype": np.dtype(dtype).name, "collision": collision,
+            "mlups": nodes / float(np.median(ts)) / 1e6, "mlups_best": nodes / min(ts) / 1e6}
 
 
 def _legacy_step(s, n, conc):
@@ -99,13 +117,16 @@ def before_after(shape, threads, repeats, calls=10):
             funcs = {"before": lambda: _legacy_step(s, n, conc), "after": lambda: s.step(n)}
             for f in funcs.values():
                 f()
+            PROBE.take()
             for _ in range(repeats):
                 for tag, f in funcs.items():
                     t = time.perf_counter()
                     for _ in range(max(1, calls // n)):
                         f()
                     best[tag] = min(best[tag], (time.perf_counter() - t) / (max(1, calls // n) * n))
-            row = {"collision": coll, "steps_per_call": n, "threads": threads,
+            ran = PROBE.take()
+            row = {"collision": coll, "steps_per_call": n, "threads_requested": threads,
+                   "threads": ran[0] if len(ran) == 1 else ran,
                    "mlups_before": float(np.prod(shape) / best["before"] / 1e6),
                    "mlups_after": float(np.prod(shape) / best["after"] / 1e6)}
             row["speedup"] = row["mlups_after"] / row["mlups_before"]
@@ -149,36 +170,88 @@ def sphere_table(radii, L=1.0):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="tiny sizes, seconds")
+    ap.add_argument("--step-only", action="store_true",
+                    help="only the step table and its headlines (no before/after, membrane, sphere)")
     args = ap.parse_args(argv)
     quick = args.quick
     shape = (40, 16, 16) if quick else (200, 80, 80)
     steps, repeats = (2, 2) if quick else (20, 5)
-    res = {"shape": shape, "quick": quick, "threads_available": numba.config.NUMBA_NUM_THREADS,
-           "step": []}
-    for threads in (1, 2):
-        if threads > numba.config.NUMBA_NUM_THREADS:
-            continue
-        numba.set_num_threads(threads)
-        for dtype in (np.float64, np.float32):
-            bw = triad_gbs(2_000_000 if quick else int(np.prod(shape)) * 8, dtype, repeats)
-            item = np.dtype(dtype).itemsize
-            ceiling = bw * 1e9 / (25 * item) / 1e6
-            for coll in ("bgk", "hybrid"):
-                m = step_mlups(shape, coll, dtype, steps, repeats)
-                row = {"threads": threads, "dtype": np.dtype(dtype).name, "collision": coll,
-                       "mlups": m, "triad_gbs": bw, "ceiling_mlups": ceiling,
-                       "fraction": m / ceiling}
-                res["step"].append(row)
-                print(json.dumps(row), flush=True)
+    info = machine()
+    res = {"shape": shape, "quick": quick, "cpu_model": info["cpu_model"], "machine": info,
+           "load_average_start": info["load_average"],
+           "threads_available": numba.config.NUMBA_NUM_THREADS, "step": []}
+    print(f"cpu {info['cpu_model']} ({info['cpus']} cpus), load average {info['load_average']}")
+    thread_list = sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)})
+    nbw = 2**20 if quick else 2**25
+    npl = int(np.prod(shape))
+    dtypes = (np.float64, np.float32)
+
+    def measure_ceilings():
+        return ({t: bandwidth(nbw, t, repeats) for t in thread_list},
+                {(t, np.dtype(d).name): pattern_ceilings(npl, t, repeats, d, ("pull7", "pull7_mask"))
+                 for t in thread_list for d in dtypes})
+
+    bw0, pat0 = measure_ceilings()
+    rows = []
+    for threads in thread_list:
+        for dtype in dtypes:
+            for coll in ("hybrid", "bgk"):
+                rows.append(step_row(shape, coll, dtype, threads, steps, repeats))
+                print(json.dumps(rows[-1]), flush=True)
+    bw1, pat1 = measure_ceilings()
+    bw = {t: best_of(bw0[t], bw1[t]) for t in thread_list}
+    pat = {k: best_of(pat0[k], pat1[k]) for k in pat0}
+    res["bandwidth_runs"] = {"before": list(bw0.values()), "after": list(bw1.values())}
+    res["bandwidth"] = list(bw.values())
+    res["pattern_ceilings_runs"] = {"before": list(pat0.values()), "after": list(pat1.values())}
+    res["pattern_ceilings"] = list(pat.values())
+    violations = []
+    for r in rows:
+        item = np.dtype(r["dtype"]).itemsize
+        per_node = 25 * item + (1 if r["collision"] == "hybrid" else 0)
+        gbs = bw[r["threads_requested"]]["triad_GBs_with_write_allocate"]
+        p = pat[(r["threads_requested"], r["dtype"])]["pull7_mask_mlups" if r["collision"] == "hybrid"
+                                                      else "pull7_mlups"]
+        r.update({"bytes_per_node": per_node, "triad_gbs_with_write_allocate": gbs,
+                  "ceiling_stream_mlups": gbs * 1e9 / per_node / 1e6, "ceiling_pattern_mlups": p})
+        r["ceiling_mlups"] = max(r["ceiling_stream_mlups"], p)
+        r["fraction"] = r["mlups"] / r["ceiling_mlups"]
+        if r["mlups_best"] > r["ceiling_mlups"]:
+            violations.append(f"{r['collision']} {r['dtype']} {r['threads']} thr: best "
+                              f"{r['mlups_best']:.1f} > ceiling {r['ceiling_mlups']:.1f} MLUPS")
+    res["step"] = rows
+    res["ceiling_violations"] = violations
+    res["thread_mismatches"] = sum(r["threads"] != r["threads_requested"] for r in rows)
+    hyb = [r for r in rows if r["collision"] == "hybrid"]
+    bgk = [r for r in rows if r["collision"] == "bgk"]
+    res["hybrid_fraction_worst"] = min(r["fraction"] for r in hyb)
+    res["hybrid_fraction_geomean"] = geomean(r["fraction"] for r in hyb)
+    res["bgk_fraction_worst"] = min(r["fraction"] for r in bgk)
+    res["bgk_fraction_geomean"] = geomean(r["fraction"] for r in bgk)
+    res["fraction_worst"] = min(r["fraction"] for r in rows)
+    res["hybrid_float32_over_float64"] = {
+        str(t): next(r["mlups"] for r in hyb if r["threads_requested"] == t and r["dtype"] == "float32")
+        / next(r["mlups"] for r in hyb if r["threads_requested"] == t and r["dtype"] == "float64")
+        for t in thread_list}
+    res["headline_basis"] = (
+        f"over all {len(rows)} configurations (hybrid (default) and BGK x float64/float32 x "
+        f"{'/'.join(map(str, thread_list))} threads), box {'x'.join(map(str, shape))} periodic, "
+        "random velocity |u| ~ 0.02: fraction = median MLUPS / ceiling, the larger of triad GB/s "
+        "counting write-allocate / bytes_per_node and the MLUPS of the D3Q7 pattern kernel (7+4 planes "
+        "read, 7 written; + uint8 mask for the hybrid), best of before and after the step rows")
+    print(f"{'coll':6s} {'dtype':8s} thr {'MLUPS':>7s} {'ceiling':>7s} {'frac':>5s}")
+    for r in rows:
+        print(f"{r['collision']:6s} {r['dtype']:8s} {r['threads']!s:>3s} {r['mlups']:7.1f} "
+              f"{r['ceiling_mlups']:7.1f} {r['fraction']:5.2f}")
+    print(f"hybrid fraction worst {res['hybrid_fraction_worst']:.3f} geomean {res['hybrid_fraction_geomean']:.3f}; "
+          f"bgk worst {res['bgk_fraction_worst']:.3f}; hybrid f32/f64 {res['hybrid_float32_over_float64']}")
+    if violations:
+        print("CEILING VIOLATIONS (the ceiling is wrong, do not quote):\n  " + "\n  ".join(violations))
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-    ref = [r for r in res["step"] if r["threads"] == min(2, numba.config.NUMBA_NUM_THREADS)
-           and r["dtype"] == "float64"]
-    res["roofline_fraction"] = max(r["fraction"] for r in ref if r["collision"] == "bgk")
-    res["roofline_fraction_hybrid"] = max(r["fraction"] for r in ref if r["collision"] == "hybrid")
+    if args.step_only:
+        return finish(res, quick, "_step" if not quick else "_quick_step")
     res["before_after"] = before_after(shape, min(2, numba.config.NUMBA_NUM_THREADS),
                                        2 if quick else 7)
-    res["roofline_basis"] = ("D3Q7 BGK step, float64, 2 threads, MLUPS / (triad GB/s / 200 B); "
-                             "hybrid given separately")
     mems = [membrane_cost((200, 80, 80) if not quick else (48, 40, 40), 16.0,
                           5 if not quick else 3, 10 if not quick else 2, repeats, scheme)
             for scheme in ("link_flux", "gradient")]
@@ -188,10 +261,18 @@ def main(argv=None):
     print(json.dumps(mems), flush=True)
     res["sphere_runtime_vs_error"] = sphere_table((4.0,) if quick else (5.0, 7.5, 10.0))
     print(json.dumps(res["sphere_runtime_vs_error"]), flush=True)
-    out = ROOT / "bench" / "results" / ("transport_quick.json" if quick else "transport.json")
+    finish(res, quick, "_quick" if quick else "")
+
+
+def finish(res, quick, suffix):
+    res["load_average_end"] = list(os.getloadavg())
+    if max(res["load_average_start"][0], res["load_average_end"][0]) > 1.5:
+        res["note"] = ("measured on a loaded machine (load average above 1.5 on 2 cores): "
+                       "re-measure on a quiet machine before quoting absolute figures")
+    out = ROOT / "bench" / "results" / f"transport{suffix}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2))
-    print(f"wrote {out}")
+    print(f"load average start {res['load_average_start']}, end {res['load_average_end']}; wrote {out}")
 
 
 if __name__ == "__main__":
