@@ -187,7 +187,14 @@ class Point:
         Its ``coupling.steps``.
     action : str
         What the sweep does with it: ``"run"``, ``"restart"``, ``"rerun"`` (from step 0
-        over what is there), ``"skip"`` (completed) or ``"failed"`` (left).
+        over what is there), ``"skip"`` (completed), ``"failed"`` (left) or ``"later"``
+        (not now: ``--max-points``).
+    cores : int
+        Cores one run of it wants (see the module's description).
+    status : str
+        ``"pending"``, ``"running"``, ``"completed"``, ``"interrupted"`` or ``"failed"``.
+    runs : list of dict
+        Its runs so far (``point.json``).
     """
 
     name: str
@@ -211,7 +218,27 @@ class Point:
 
 @dataclass
 class Sweep:
-    """A planned sweep: its points (validated) and how they run."""
+    """A planned sweep: its points (validated) and how they run.
+
+    Attributes
+    ----------
+    out : Path
+        The sweep folder.
+    keys : tuple of str
+        The varied dotted keys, in order.
+    points : list of Point
+        The cartesian product of their values (the last key fastest).
+    jobs : int
+        Points run side by side.
+    cores_per_job : int
+        Cores each job is pinned to.
+    transport : str or None
+        ``--transport`` of the points' runs (None: each case's ``coupling.transport``).
+    outputs : tuple of str or None
+        The table's output columns (None: all, see :func:`read_outputs`).
+    plots : bool
+        Write ``plots/<output>.png``.
+    """
 
     out: Path
     keys: tuple
@@ -332,6 +359,7 @@ def plan_sweep(base, vary: dict, out, *, jobs: int = 0, transport: str | None = 
             raise CaseError(f"{key}: give a non-empty list of values to sweep")
     if jobs < 0:
         raise CaseError(f"sweep.jobs: must be >= 0 (0: automatic), got {jobs}")
+    _check_outputs(outputs)
     if isinstance(base, dict):
         base_data, base_dir = base, Path.cwd()
     else:
@@ -756,7 +784,6 @@ def sweep_main(args, echo=print) -> int:
             raise CaseError(f"--set: {item!r} is not KEY=V1,V2,...")
         vary[key.strip()] = parse_values(text, key.strip())
     outputs = args.outputs.split(",") if args.outputs else spec.get("outputs")
-    _check_outputs(outputs)
     sweep = plan_sweep(spec["base"], vary, args.out,
                        jobs=args.jobs if args.jobs is not None else int(spec.get("jobs", 0)),
                        transport=args.transport or spec.get("transport"),

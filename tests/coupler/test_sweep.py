@@ -131,6 +131,10 @@ def test_bad_keys_are_refused_before_anything_is_written(toy_case, tmp_path):
     for vary, match in cases:
         with pytest.raises(CaseError, match=match):
             plan_sweep(base, vary, out)
+    # a value only the participant's adapter refuses (the real flow solver's table)
+    with pytest.raises(CaseError, match=r"^flow\.tau: must be >= 0\.505, got 0\.4 \(sweep point "
+                                        r"tau=0\.4\)"):
+        plan_sweep(ROOT / "cases" / "duct.toml", {"flow.tau": [0.9, 0.4]}, out)
     assert main(["sweep", str(base), "--set", "flow.nope=1,2", "--out", str(out)]) == 2
     assert main(["sweep", str(base), "--set", "flow.mobility=1", "--outputs", "x:top",
                  "--out", str(out)]) == 2
@@ -190,3 +194,27 @@ def test_sigterm_stops_the_sweep_and_restart_continues_bitwise(toy_case, tmp_pat
     table = rows(out)
     assert [r["status"] for r in table] == ["completed", "completed"]
     assert float(table[1]["membrane.d_mean"]) == a["membrane.d_mean"][-1]
+
+
+@pytest.mark.mpi
+@pytest.mark.timeout(120)
+def test_points_side_by_side_share_the_cores_under_mpi(toy_case, tmp_path):
+    """Two flow-only points under MPI with --jobs 2: each run is pinned to half the cores, so
+    its automatic thread count (the cores it sees) is half of this machine's."""
+    from coupler.launch import mpiexec
+
+    try:
+        mpiexec()
+    except CaseError:  # pragma: no cover - the environment ships the mpich wheel
+        pytest.skip("no mpiexec next to sys.executable")
+    ncores = len(os.sched_getaffinity(0))
+    if ncores < 2:
+        pytest.skip("one core: nothing to share")
+    base = toy_case(steps=3, roles=("flow",), coupling={"plots": False})
+    out = tmp_path / "sw"
+    assert main(["sweep", str(base), "--set", "flow.mobility=0.1,0.2", "--out", str(out),
+                 "--transport", "mpi", "--jobs", "2", "--no-plots"]) == 0
+    for name in ("mobility=0.1", "mobility=0.2"):
+        summary = json.loads((out / name / "run" / "summary.json").read_text())
+        assert summary["transport"] == "mpi" and summary["status"] == "completed"
+        assert summary["threads"] == {"flow": ncores // 2}
