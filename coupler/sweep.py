@@ -39,10 +39,10 @@ not depend on ``--jobs``.  SIGINT or SIGTERM to the sweep stops its running poin
 stop at one agreed step and checkpoint when their case checkpoints) and the sweep exits
 with 128 + the signal; a point's run also gets SIGTERM if the sweep dies however.
 
-At the end (and after a stop) ``DIR/results.csv`` has one row per point: the varied
+``DIR/results.csv`` (rewritten as each point ends) has one row per point: the varied
 keys, ``point``, ``status``, ``wall_s`` (all its runs), ``steps``, and the outputs;
-``DIR/plots/<output>.png`` plots each output against the first varied key, one curve
-per combination of the other keys.  Outputs (``--outputs``):
+``DIR/plots/<output>.png`` (at the end, and after a stop) plots each output against the
+first varied key, one curve per combination of the other keys.  Outputs (``--outputs``):
 
 - ``NAME``: the final value of the diagnostic ``NAME`` (``summary["final"]``);
 - ``NAME:max`` / ``NAME:min`` / ``NAME:mean``: over the time series in ``run.h5``;
@@ -195,6 +195,8 @@ class Point:
         ``"pending"``, ``"running"``, ``"completed"``, ``"interrupted"`` or ``"failed"``.
     runs : list of dict
         Its runs so far (``point.json``).
+    results : dict or None
+        Its outputs, once read from its completed run.
     """
 
     name: str
@@ -206,6 +208,7 @@ class Point:
     action: str = "run"
     status: str = "pending"
     runs: list = field(default_factory=list)
+    results: dict | None = None
 
     @property
     def run_dir(self) -> Path:
@@ -555,6 +558,7 @@ def run_sweep(sweep: Sweep, *, echo=print) -> int:
                 p = _finish(proc, running.pop(proc), free)
                 echo(f"[{done}/{total}] {p.name}: {p.status}"
                      + (f" ({p.runs[-1]['error']})" if p.runs[-1].get("error") else ""))
+                write_results(sweep, plots=False)
         if stop.signum is not None:
             echo(f"sweep: stopped by signal {stop.signum}; stopping {len(running)} running "
                  "point(s) (continue with --restart)")
@@ -667,15 +671,18 @@ def _check_outputs(outputs) -> None:
                             "summary.KEY")
 
 
-def write_results(sweep: Sweep) -> Path:
-    """``results.csv`` (one row per point) and ``plots/<output>.png``; returns the table."""
+def write_results(sweep: Sweep, plots: bool = True) -> Path:
+    """``results.csv`` (one row per point) and, with ``plots`` and ``sweep.plots``,
+    ``plots/<output>.png``; returns the table."""
     rows, outputs = [], list(sweep.outputs or ())
     for p in sweep.points:
         row = {k: v for k, v in p.values.items()}
         summary = _read_json(p.run_dir / "summary.json") or {}
-        status = p.status if p.status != "running" else "interrupted"
+        status = p.status
         if status == "completed":
-            vals = read_outputs(p.run_dir, sweep.outputs)
+            if p.results is None:
+                p.results = read_outputs(p.run_dir, sweep.outputs)
+            vals = p.results
             for o in vals:
                 if o not in outputs:
                     outputs.append(o)
@@ -696,7 +703,7 @@ def write_results(sweep: Sweep) -> Path:
                             json.dumps(v) if isinstance(v, (list, dict)) else v)
                         for k, v in row.items()})
     os.replace(tmp, path)
-    if sweep.plots and outputs:
+    if plots and sweep.plots and outputs:
         plot_results(sweep, rows, outputs)
     return path
 
@@ -721,8 +728,10 @@ def plot_results(sweep: Sweep, rows: list, outputs: list) -> list:
     for r in done:
         groups.setdefault(tuple(r[k] for k in others), []).append(r)
     files = []
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    fig.subplots_adjust(left=0.22, right=0.97, bottom=0.15, top=0.95)
     for o in outputs:
-        fig, ax = plt.subplots(figsize=(5, 3.4))
+        ax.clear()
         for combo, rs in groups.items():
             rs = sorted(rs, key=lambda r: r[first])
             label = ", ".join(f"{k.rsplit('.', 1)[-1]} = {v}" for k, v in zip(others, combo))
@@ -732,11 +741,10 @@ def plot_results(sweep: Sweep, rows: list, outputs: list) -> list:
         ax.set_ylabel(o)
         if others:
             ax.legend(fontsize=8)
-        fig.tight_layout()
         path = folder / (re.sub(r"[^A-Za-z0-9._=-]+", "_", o) + ".png")
         fig.savefig(path, dpi=80)
-        plt.close(fig)
         files.append(path)
+    plt.close(fig)
     return files
 
 
