@@ -364,18 +364,18 @@ def plan_sweep(base, vary: dict, out, *, jobs: int = 0, transport: str | None = 
         raise CaseError(f"sweep.jobs: must be >= 0 (0: automatic), got {jobs}")
     _check_outputs(outputs)
     if isinstance(base, dict):
-        base_data, base_dir = base, Path.cwd()
+        base_data = base
     else:
         from coupler.caseio import load_toml
 
-        base_data, base_dir = load_toml(base), Path(base).resolve().parent
+        base_data = load_toml(base)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise CaseError(f"--out {out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not restart:
         raise CaseError(f"--out {out}: holds an earlier sweep; continue it with --restart or "
                         "choose another folder")
-    kind = transport
+    kinds = set()
     keys = tuple(vary)
     points, seen = [], {}
     for combo in itertools.product(*(vary[k] for k in keys)):
@@ -400,7 +400,7 @@ def plan_sweep(base, vary: dict, out, *, jobs: int = 0, transport: str | None = 
         if tomllib.loads(text) != data:
             raise CaseError(f"{keys[0]}: the case of point {name} does not survive its "
                             "writing as TOML")
-        kind = kind or case.coupling.transport.value
+        kinds.add(transport or case.coupling.transport.value)
         p = Point(name, values, folder, data, case.coupling.steps)
         state, detail = point_state(p.run_dir, p.steps)
         if state != "empty":
@@ -424,7 +424,7 @@ def plan_sweep(base, vary: dict, out, *, jobs: int = 0, transport: str | None = 
             p.action, p.status = "rerun", detail or "interrupted"
         points.append(p)
         p.cores = _cores_per_run(case)
-    if kind == "mpi":
+    if "mpi" in kinds:
         mpiexec()
     per = max(p.cores for p in points)
     ncores = len(_cores())
@@ -568,7 +568,7 @@ def run_sweep(sweep: Sweep, *, echo=print) -> int:
             t0, written = time.perf_counter(), {}
             while running:
                 for proc in [q for q in running if q.poll() is not None]:
-                    _finish(proc, running.pop(proc), free)
+                    _finish(proc, running.pop(proc), free, True)
                 now = time.perf_counter()
                 for proc, item in running.items():
                     if proc not in written and _summary_since(item[0].run_dir, wall0):
@@ -577,7 +577,7 @@ def run_sweep(sweep: Sweep, *, echo=print) -> int:
                              or now - written.get(q, math.inf) > EXIT_WAIT_S]:
                     _signal_point(proc, signal.SIGKILL)
                     proc.wait()
-                    _finish(proc, running.pop(proc), free)
+                    _finish(proc, running.pop(proc), free, True)
                 time.sleep(POLL_S)
             code = 128 + stop.signum
     table = write_results(sweep)
@@ -588,7 +588,8 @@ def run_sweep(sweep: Sweep, *, echo=print) -> int:
     return 0 if all(p.status == "completed" for p in sweep.points) else 1
 
 
-def _finish(proc, item, free) -> Point:
+def _finish(proc, item, free, stopped: bool = False) -> Point:
+    """Record the end of a point's run (``stopped``: the sweep stopped it)."""
     p, slot, log, entry, t0 = item
     log.close()
     free.append(slot)
@@ -597,11 +598,16 @@ def _finish(proc, item, free) -> Point:
     entry["ended"] = _now()
     entry["exit"] = proc.returncode
     entry["wall_s"] = time.perf_counter() - t0
-    entry["status"] = p.status = summary.get("status") if summary.get("steps") == p.steps \
-        and summary.get("status") else ("failed" if proc.returncode not in (0, 130, 143)
-                                        else "interrupted")
-    if p.status == "failed":
-        entry["error"] = summary.get("error") or _last_line(p.folder / "log.txt")
+    rc = proc.returncode
+    if rc == 0 and summary.get("status") == "completed" and summary.get("steps") == p.steps:
+        p.status = "completed"
+    elif stopped or rc in (130, 143, -signal.SIGTERM, -signal.SIGINT):
+        p.status = "interrupted"
+    else:
+        p.status = "failed"
+        entry["error"] = (summary.get("error") if summary.get("status") == "failed" else None) \
+            or _last_line(p.folder / "log.txt")
+    entry["status"] = p.status
     _save_point_record(p)
     return p
 
