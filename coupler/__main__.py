@@ -127,6 +127,11 @@ def main(argv=None) -> int:
     except RunInterrupted as exc:
         print(f"interrupted: {exc}", file=sys.stderr)
         _exit_now_if_threads_run(exc, exc.exit_code)
+        if argv is None:
+            # the command line after a signal: outputs, checkpoint and summary are complete;
+            # the interpreter's shutdown after an interrupted in-process run was seen to hang
+            # (about 1 in 17 SIGTERMs, in native code), so the process ends here
+            _exit_now(exc.exit_code)
         return exc.exit_code
     except KeyboardInterrupt:  # before the run started or after it ended: nothing to stop
         print("interrupted", file=sys.stderr)
@@ -137,16 +142,20 @@ def main(argv=None) -> int:
         return 2 if isinstance(exc, CaseError) else 1
 
 
+def _exit_now(code: int) -> None:
+    import os
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def _exit_now_if_threads_run(exc, code: int) -> None:
     """An in-process participant that did not stop in time (inside a long kernel) would keep
     the interpreter's shutdown waiting on its locks: end the process at once (the outputs
     and the summary are complete)."""
     if getattr(exc, "running", None):
-        import os
-
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
+        _exit_now(code)
 
 
 if __name__ == "__main__":
