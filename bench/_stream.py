@@ -172,38 +172,51 @@ def planes(count, m, dtype):
     return [buf[q * (m + step):q * (m + step) + m] for q in range(count)]
 
 
-def pattern_ceilings(m, threads, repeats, dtype, patterns=("inplace19", "copy19")):
-    """MLUPS ceilings of the kernels' own access patterns over planes of ``m`` nodes (best of
-    ``repeats``): ``inplace19`` the D3Q19 AA kernel (19 planes read and written in place,
-    2 x 19 x itemsize B per node), ``copy19`` a D3Q19 two-buffer kernel (19 planes read, 19
-    others written with ordinary stores: 3 x 19 x itemsize B counting write-allocate),
-    ``pull7`` the D3Q7 two-buffer step (7 + 4 planes read, 7 written: 25 x itemsize B),
-    ``pull7_mask`` the same plus a uint8 mask (the hybrid kernel)."""
-    numba.set_num_threads(threads)
-    ran = numba.get_num_threads()
-    out = {"threads": ran, "nodes": m, "dtype": np.dtype(dtype).name}
-    item = np.dtype(dtype).itemsize
-    for name in patterns:
+class Pattern:
+    """One of the kernels' access patterns over planes of ``m`` nodes, ready to time:
+    ``inplace19`` the D3Q19 AA kernel (19 planes read and written in place, 2 x 19 x itemsize B
+    per node), ``copy19`` a D3Q19 two-buffer kernel (19 planes read, 19 others written with
+    ordinary stores: 3 x 19 x itemsize B counting write-allocate), ``pull7`` the D3Q7 two-buffer
+    step (7 + 4 planes read, 7 written: 25 x itemsize B), ``pull7_mask`` the same plus a uint8
+    mask (the hybrid kernel). :meth:`mlups` times one pass with the calling thread's numba
+    thread count."""
+
+    def __init__(self, name, m, dtype):
+        item = np.dtype(dtype).itemsize
+        self.name, self.m = name, m
         if name == "inplace19":
             a = planes(19, m, dtype)
-            fn, nbytes = (lambda: _inplace19(*a, 1.0)), 2 * 19 * item
+            self._fn, self.bytes_per_node = (lambda: _inplace19(*a, 1.0)), 2 * 19 * item
         elif name == "copy19":
             a = planes(38, m, dtype)
-            fn, nbytes = (lambda: _copy19(*a, 1.0)), 3 * 19 * item
+            self._fn, self.bytes_per_node = (lambda: _copy19(*a, 1.0)), 3 * 19 * item
         elif name == "pull7":
             a = planes(18, m, dtype)
-            fn, nbytes = (lambda: _pull7(*a, 0.0)), 25 * item
+            self._fn, self.bytes_per_node = (lambda: _pull7(*a, 0.0)), 25 * item
         elif name == "pull7_mask":
             a = planes(18, m, dtype)
             mask = np.ones(m, np.uint8)
-            fn, nbytes = (lambda: _pull7_mask(*a, mask, 0.0)), 25 * item + 1
+            self._fn, self.bytes_per_node = (lambda: _pull7_mask(*a, mask, 0.0)), 25 * item + 1
         else:
             raise ValueError(name)
-        fn()
-        t = min(times(fn, repeats))
-        out[f"{name}_mlups"] = m / t / 1e6
-        out[f"{name}_GBs"] = m * nbytes / t / 1e9
-        del a
+        self._fn()
+
+    def mlups(self):
+        t0 = time.perf_counter()
+        self._fn()
+        return self.m / (time.perf_counter() - t0) / 1e6
+
+
+def pattern_ceilings(m, threads, repeats, dtype, patterns=("inplace19", "copy19")):
+    """Best-of-``repeats`` MLUPS (and GB/s) of the :class:`Pattern` s named in ``patterns``."""
+    numba.set_num_threads(threads)
+    out = {"threads": numba.get_num_threads(), "nodes": m, "dtype": np.dtype(dtype).name}
+    for name in patterns:
+        p = Pattern(name, m, dtype)
+        best = max(p.mlups() for _ in range(repeats))
+        out[f"{name}_mlups"] = best
+        out[f"{name}_GBs"] = best * 1e6 * p.bytes_per_node / 1e9
+        del p
     return out
 
 

@@ -85,6 +85,10 @@ def main(argv=None):
            "full_s": float(np.median(times["full"])), "box_s": float(np.median(times["box"])),
            "full_best_s": float(min(times["full"])), "box_best_s": float(min(times["box"]))}
     res["speedup"] = res["full_s"] / res["box_s"]
+    from _stream import machine
+
+    res["machine"] = machine()
+    res["cpu_model"] = res["machine"]["cpu_model"]
     RESULTS.mkdir(parents=True, exist_ok=True)
     dest = RESULTS / ("contrast_quick.json" if args.quick else "contrast.json")
     dest.write_text(json.dumps(res, indent=2) + "\n")

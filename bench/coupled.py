@@ -60,6 +60,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from _stream import machine as _machine  # noqa: E402
 
 SIZES = {  # resolution -> (cell radius, octahedron refinement: 4 * 4**r + 2 nodes)
     12: (3.0, 2),
@@ -292,6 +293,8 @@ def main(argv=None):
                       "critical chain (see bench/coupled.py)",
         "quick": bool(args.quick),
         "cpu_count": os.cpu_count(),
+        "machine": (machine := _machine()),
+        "cpu_model": machine["cpu_model"],
         "runs": runs,
     }
     name = ("coupled_quick" if args.quick else "coupled" if set(args.transports) == set(TRANSPORTS)

@@ -14,7 +14,8 @@ ratio ``speedup_vs_lbmpy`` is the median of the per-round ratios.
 
 Ceilings (bench/_stream.py, same thread count and dtype, the best of the measurements before
 and after the kernels, arrays far beyond the last-level cache), each the larger of a one-array
-STREAM estimate and a pattern kernel with the same 19 plane streams and trivial arithmetic:
+STREAM estimate and a pattern kernel with the same 19 plane streams and trivial arithmetic (the
+latter also timed once in every round of every configuration, over as many nodes):
 
 * ours, the AA kernel (the populations updated in place, no write-allocate):
   ``limit_inplace_mlups = max(in-place GB/s / (19 * 2 * itemsize), inplace19 MLUPS)``
@@ -49,7 +50,8 @@ sys.path.insert(0, str(ROOT))
 import flow_lbm.solver as _flow_solver  # noqa: E402
 from flow_lbm.geometry import duct, square_duct_flow_rate  # noqa: E402
 from flow_lbm.solver import FlowSolver  # noqa: E402
-from _stream import ThreadProbe, bandwidth, best_of, geomean, machine, pattern_ceilings, times  # noqa: E402,F401
+from _stream import (Pattern, ThreadProbe, bandwidth, best_of, geomean, machine, pattern_ceilings,  # noqa: E402,F401
+                     times)
 
 RESULTS = ROOT / "bench" / "results"
 Q = 19
@@ -142,7 +144,9 @@ def have_lbmpy():
 
 # ----------------------------------------------------------------------------- one configuration
 def measure(case, shape, dtype, threads, collision, steps, repeats, with_lbmpy):
-    """Our step and lbmpy's, interleaved, for one configuration: medians, bests, per-round ratio."""
+    """Our step and lbmpy's, interleaved, for one configuration: medians, bests, per-round ratio;
+    each round also times one pass of the in-place and two-buffer 19-plane patterns over as many
+    nodes (so that load on a shared machine hits the kernels and their ceilings alike)."""
     numba.set_num_threads(threads)
     s = our_solver(case, shape, dtype, threads, collision)
     nodes = s.lattice_updates_per_step
@@ -150,6 +154,8 @@ def measure(case, shape, dtype, threads, collision, steps, repeats, with_lbmpy):
     if with_lbmpy:
         lb_step, info = lbmpy_kernel(shape, dtype, threads, collision)
         lb_nodes = int(np.prod(shape))
+    pats = [Pattern(name, int(np.prod(shape)), dtype) for name in ("inplace19", "copy19")]
+    pat_mlups = {p.name: [] for p in pats}
     PROBE.take()
     t_ours, t_lb = [], []
     for _ in range(repeats):
@@ -161,14 +167,18 @@ def measure(case, shape, dtype, threads, collision, steps, repeats, with_lbmpy):
             t0 = time.perf_counter()
             lb_step(steps)
             t_lb.append(time.perf_counter() - t0)
+        for p in pats:
+            pat_mlups[p.name].append(p.mlups())
     ran = PROBE.take() or [numba.get_num_threads()]
     s.check_finite()
-    del s
+    del s, pats
     ours = [nodes * steps / t / 1e6 for t in t_ours]
     rec = {"case": case, "shape": list(shape), "collision": collision, "dtype": np.dtype(dtype).name,
            "threads_requested": threads, "threads": ran[0] if len(ran) == 1 else ran,
            "updates_per_step": int(nodes), "steps": steps, "repeats": repeats,
-           "ours_mlups": float(np.median(ours)), "ours_mlups_best": float(max(ours))}
+           "ours_mlups": float(np.median(ours)), "ours_mlups_best": float(max(ours)),
+           "rounds_inplace19_mlups_best": max(pat_mlups["inplace19"]),
+           "rounds_copy19_mlups_best": max(pat_mlups["copy19"])}
     if lb_step is not None:
         lb = [lb_nodes * steps / t / 1e6 for t in t_lb]
         rec.update({"lbmpy_method": info["method"], "lbmpy_mlups": float(np.median(lb)),
@@ -210,12 +220,12 @@ def ceilings(rec, bw, pat):
     item = np.dtype(rec["dtype"]).itemsize
     in_stream = bw["inplace_GBs"] * 1e9 / (Q * 2 * item) / 1e6
     tb_stream = bw["triad_GBs_with_write_allocate"] * 1e9 / (Q * 3 * item) / 1e6
-    lim_in = max(in_stream, pat["inplace19_mlups"])
-    lim_2b = max(tb_stream, pat["copy19_mlups"])
+    lim_in = max(in_stream, pat["inplace19_mlups"], rec["rounds_inplace19_mlups_best"])
+    lim_2b = max(tb_stream, pat["copy19_mlups"], rec["rounds_copy19_mlups_best"])
     rec.update({"bytes_per_update": Q * 2 * item, "limit_inplace_mlups": lim_in,
-                "limit_inplace_stream_mlups": in_stream, "limit_inplace_19planes_mlups": pat["inplace19_mlups"],
+                "limit_inplace_stream_mlups": in_stream, "limit_inplace_19planes_mlups": max(pat["inplace19_mlups"], rec["rounds_inplace19_mlups_best"]),
                 "inplace_fraction": rec["ours_mlups"] / lim_in, "limit_two_buffer_mlups": lim_2b,
-                "limit_two_buffer_stream_mlups": tb_stream, "limit_two_buffer_19planes_mlups": pat["copy19_mlups"]})
+                "limit_two_buffer_stream_mlups": tb_stream, "limit_two_buffer_19planes_mlups": max(pat["copy19_mlups"], rec["rounds_copy19_mlups_best"])})
     bad = []
     if rec["ours_mlups_best"] > lim_in:
         bad.append(f"ours {rec['ours_mlups_best']:.1f} > in-place limit {lim_in:.1f}")
@@ -316,7 +326,7 @@ def main(argv=None):
         f"over all {len(configs)} configurations (box/duct x TRT/BGK x float64/float32 x "
         f"{'/'.join(map(str, thread_list))} threads): inplace_fraction = our median MLUPS / "
         "in-place limit (the larger of in-place STREAM GB/s / (19*2*itemsize) and the 19-plane in-place "
-        "pattern's MLUPS, best of before and after the kernels); speedup_vs_lbmpy = median over interleaved rounds of "
+        "pattern's MLUPS, best of before and after the kernels and of every round); speedup_vs_lbmpy = median over interleaved rounds of "
         "ours / lbmpy (TRT beside TRT, SRT beside BGK; lbmpy on a periodic box of the same size)")
     print(f"{'case':5s} {'coll':4s} {'dtype':8s} thr {'ours':>7s} {'limit':>7s} {'frac':>5s} "
           f"{'lbmpy':>7s} {'ratio':>5s}")
@@ -349,7 +359,8 @@ def main(argv=None):
           + (f"; speedup_vs_lbmpy geomean {out['speedup_vs_lbmpy_geomean']:.3f} worst "
              f"{out['speedup_vs_lbmpy_worst']:.3f}" if with_lbmpy else ""))
     if violations:
-        print("CEILING VIOLATIONS (the ceiling is wrong, do not quote):\n  " + "\n  ".join(violations))
+        print("CEILING VIOLATIONS (the ceiling is wrong, do not quote):\n  " + "\n  ".join(violations)
+              + ("\n  (--quick: tiny in-cache sizes, expected)" if quick else ""))
     if wrong_threads:
         print(f"{len(wrong_threads)} configurations ran on another thread count than requested")
     print(f"load average start {out['load_average_start']}, end {out['load_average_end']}; wrote {json_path}")

@@ -14,7 +14,8 @@ thread count and dtype, before and after the step rows (the best of both): the l
 STREAM-like triad ``a = b + s c`` over 256 MiB arrays, whose rate counts 4 streams (the
 write-allocate read included: numba emits ordinary stores), divided by the bytes below, and a
 pattern kernel with the step's own streams (7 + 4 planes read, 7 written, + the mask for the
-hybrid) and trivial arithmetic over planes of the box's size. The D3Q7 two-buffer pull step moves per node 7 reads + 7 writes
+hybrid) and trivial arithmetic over planes of the box's size (also timed once in every round of
+every row). The D3Q7 two-buffer pull step moves per node 7 reads + 7 writes
 (+ 7 write-allocate reads) of populations plus 3 velocity components and 1 relaxation time:
 ``(21 + 4) * itemsize`` bytes (200 B in float64) for BGK. The hybrid kernel (the default) pulls
 c(t+1) one x-slice ahead in the same pass (a per-thread ring buffer in cache) and takes c(t) from
@@ -50,7 +51,8 @@ sys.path.insert(0, str(ROOT))
 import transport_lbm.solver as _transport_solver  # noqa: E402
 from transport_lbm.meshes import octasphere  # noqa: E402
 from transport_lbm.solver import TransportSolver  # noqa: E402
-from _stream import ThreadProbe, bandwidth, best_of, geomean, machine, pattern_ceilings, times  # noqa: E402
+from _stream import (Pattern, ThreadProbe, bandwidth, best_of, geomean, machine, pattern_ceilings,  # noqa: E402
+                     times)
 
 PROBE = ThreadProbe(_transport_solver)
 
@@ -60,8 +62,9 @@ def _median_time(fn, repeats):
 
 
 def step_row(shape, collision, dtype, threads, steps, repeats):
-    """Median and best MLUPS of ``step(steps)`` with ``threads`` threads, and the thread count the
-    step ran with."""
+    """Median and best MLUPS of ``step(steps)`` with ``threads`` threads, the thread count the
+    step ran with, and the best MLUPS of the step's own access pattern timed once per round
+    (load on a shared machine hits both alike)."""
     numba.set_num_threads(threads)
     s = TransportSolver(shape, 0.05, collision=collision, dtype=dtype, check_interval=0,
                         threads=threads)
@@ -69,13 +72,22 @@ def step_row(shape, collision, dtype, threads, steps, repeats):
     s.set_velocity(0.02 * rng.standard_normal((3,) + shape))
     s.set_concentration(1.0)
     s.step(2)
+    pat = Pattern("pull7_mask" if collision == "hybrid" else "pull7", int(np.prod(shape)), dtype)
     PROBE.take()
-    ts = times(lambda: s.step(steps), repeats)
+    ts, pm = [], []
+    for _ in range(repeats):
+        numba.set_num_threads(threads)
+        t0 = time.perf_counter()
+        s.step(steps)
+        ts.append(time.perf_counter() - t0)
+        pm.append(pat.mlups())
     ran = PROBE.take()
+    del pat
     nodes = int(np.prod(shape)) * steps
     return {"threads_requested": threads, "threads": ran[0] if len(ran) == 1 else ran,
             "dtype": np.dtype(dtype).name, "collision": collision,
-            "mlups": nodes / float(np.median(ts)) / 1e6, "mlups_best": nodes / min(ts) / 1e6}
+            "mlups": nodes / float(np.median(ts)) / 1e6, "mlups_best": nodes / min(ts) / 1e6,
+            "rounds_pattern_mlups_best": max(pm)}
 
 
 def _legacy_step(s, n, conc):
@@ -210,8 +222,8 @@ def main(argv=None):
         item = np.dtype(r["dtype"]).itemsize
         per_node = 25 * item + (1 if r["collision"] == "hybrid" else 0)
         gbs = bw[r["threads_requested"]]["triad_GBs_with_write_allocate"]
-        p = pat[(r["threads_requested"], r["dtype"])]["pull7_mask_mlups" if r["collision"] == "hybrid"
-                                                      else "pull7_mlups"]
+        p = max(pat[(r["threads_requested"], r["dtype"])]["pull7_mask_mlups" if r["collision"] == "hybrid"
+                                                          else "pull7_mlups"], r["rounds_pattern_mlups_best"])
         r.update({"bytes_per_node": per_node, "triad_gbs_with_write_allocate": gbs,
                   "ceiling_stream_mlups": gbs * 1e9 / per_node / 1e6, "ceiling_pattern_mlups": p})
         r["ceiling_mlups"] = max(r["ceiling_stream_mlups"], p)
@@ -238,7 +250,8 @@ def main(argv=None):
         f"{'/'.join(map(str, thread_list))} threads), box {'x'.join(map(str, shape))} periodic, "
         "random velocity |u| ~ 0.02: fraction = median MLUPS / ceiling, the larger of triad GB/s "
         "counting write-allocate / bytes_per_node and the MLUPS of the D3Q7 pattern kernel (7+4 planes "
-        "read, 7 written; + uint8 mask for the hybrid), best of before and after the step rows")
+        "read, 7 written; + uint8 mask for the hybrid), best of before and after the step rows and of "
+        "every round")
     print(f"{'coll':6s} {'dtype':8s} thr {'MLUPS':>7s} {'ceiling':>7s} {'frac':>5s}")
     for r in rows:
         print(f"{r['collision']:6s} {r['dtype']:8s} {r['threads']!s:>3s} {r['mlups']:7.1f} "
