@@ -299,10 +299,12 @@ class ThreadProbe:
         from contextlib import contextmanager
 
         self._seen = []
+        self._patched = []
         for m in modules:
             orig = getattr(m, "numba_threads", None)
             if orig is None:
                 continue
+            self._patched.append((m, orig))
 
             @contextmanager
             def wrapped(n, _orig=orig):
@@ -316,6 +318,12 @@ class ThreadProbe:
         seen = sorted(set(self._seen))
         self._seen.clear()
         return seen
+
+    def close(self):
+        """Put the wrapped modules' own ``numba_threads`` back."""
+        for m, orig in self._patched:
+            m.numba_threads = orig
+        self._patched.clear()
 
 
 def geomean(xs):
