@@ -19,7 +19,8 @@ Definitions (the study's where it gives them):
   and because a constant ``k'_p`` across the three regimes then means the same solute and
   membrane, ``k_p`` being a property of both and not of the flow);
 * ``Pe = U a / D`` (not given by the study; with one solute ``D`` is fixed, so ``Pe`` scales with
-  ``U``: the shipped cases use ``Pe = 10, 100, 140`` at ``U0, 10 U0, 14 U0``);
+  ``U``: the shipped cases use ``Pe = 2, 20, 28`` at ``U0, 10 U0, 14 U0``; refused above
+  a cell Peclet number ``U/D`` of :data:`CELL_PECLET_MAX`);
 * start: the cell centre lies ``start * l`` downstream of the inlet plane (the study: "the
   cross-section S_c, which is 2l away from the inlet S_i1"), ``offset * l`` off the axis along
   ``+z`` (the study: 0.02 l);
@@ -64,6 +65,14 @@ STABILITY_LIMIT = 0.5
 0.74, unstable at 0.88 (step 60), 1.05 (step 14), 1.25 (step 7); Re 0.4 stable at 0.66 and
 0.93, unstable at 1.14 (step 11). The limit keeps a factor 1.8 in the ratio (3 in G_s) below
 the lowest onset."""
+CELL_PECLET_MAX = 3.75
+"""Largest admissible cell Peclet number of the solute, ``U / D = Pe / a`` in lattice units. The
+bulk D3Q7 hybrid scheme is linearly stable at these speeds for any ``D`` here
+(:func:`transport_lbm.stability.spectral_radius` = 1), but the moving membrane's condition
+(link flux and the first-order refill of the nodes that change side) is not: the Re 40 case at 40
+across (a = 8, D3Q7 hybrid, link flux) blew up at ``U/D = 12.5`` (Pe 100: c = -14.6 next to the
+membrane at step 900 of 2053) and ran to its end at 3.75 (Pe 30) and 1.25 (Pe 10). The limit is
+the largest measured stable value; the bracket (3.75, 12.5) is not resolved further."""
 MAXWELL_MIN_STEPS = 2.0
 """Shortest Maxwell time in lattice steps (:mod:`membrane_fem.viscosity`: t_M >= a few dt)."""
 MAXWELL_ACCURACY = 0.1
@@ -472,6 +481,13 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
     require(cx + a + 1.0 <= x_minus_l, "case.arm_length",
             f"the cell does not fit the arm: its leading edge at {cx + a:.4g} lies beyond "
             f"x = -l at {x_minus_l:.4g} (arm of {m} layers); arm_length >= {need:.3g}")
+
+    # the solute: the moving membrane's transport condition (CELL_PECLET_MAX)
+    require(u / D <= CELL_PECLET_MAX, "case.pe",
+            f"the solute's cell Peclet number U/D = Pe/a = {u / D:.3g} is above "
+            f"{CELL_PECLET_MAX:g}, where the moving membrane's transport condition is unstable "
+            f"(blew up at 12.5); use pe <= {CELL_PECLET_MAX * a:.3g} at this resolution, or more "
+            "nodes_across (U/D halves when they double)")
 
     # time: t = 0 when the leading edge reaches x = -l, at the Faxen speed of the cell
     ratio = faxen_speed_ratio(g.a_over_l)

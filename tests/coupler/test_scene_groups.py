@@ -101,7 +101,7 @@ def test_lattice_values_by_hand():
     U = 0.1 * CS / PEAK                      # Ma = u_max / c_s = 0.1
     nu = U * 80 / 40.0                       # Re = U W / nu, W = 80
     a = 0.4 * 40
-    D = U * a / 100.0                        # Pe = U a / D
+    D = U * a / 20.0                         # Pe = U a / D
     G = nu * U / 0.2                         # Ca = mu U / G_s, rho = 1
     want = {"u_mean": U, "tau_out": 0.5 + 3 * nu, "tau_in": 0.5 + 15 * nu, "G_s": G,
             "k_c": 0.004 * G * a * a, "diffusivity": D, "k_p": 0.17 * D / a, "radius": a,
@@ -182,6 +182,7 @@ REFUSALS = [
     (dict(nodes_across=40, a_over_l=0.97), {}, "case.a_over_l:"),
     (dict(nodes_across=40, tau=0.6), {}, "case.tau: give exactly one"),
     (dict(nodes_across=40, bogus=1.0), {}, "case.bogus: unknown key"),
+    (dict(nodes_across=40, pe=100.0), {}, r"case\.pe: the solute's cell Peclet number U/D = Pe/a = 12\.5"),
     (dict(nodes_across=40), {"tau": 0.6}, "flow.tau: set by the groups"),
 ]
 
@@ -210,7 +211,7 @@ def test_refusals_name_the_key_before_anything_is_written(tmp_path, capsys, case
 
 def test_a_case_table_alone_makes_the_whole_scene():
     """[case] alone: every participant's table comes from the groups ([cell] as alias too)."""
-    table = dict(scene="crossslot", re=40.0, lambda_mu=5.0, pe=100.0, mach=0.1, nodes_across=40)
+    table = dict(scene="crossslot", re=40.0, lambda_mu=5.0, pe=20.0, mach=0.1, nodes_across=40)
     case = case_from_dict({"case": table})
     assert case.roles == ("flow", "membrane", "transport")
     assert case.sections["membrane"]["mesh"]["refinement"] == 4
@@ -272,8 +273,9 @@ def test_plan_prints_groups_and_lattice_values(name, capsys):
 
 
 def test_tiny_coupled_run_writes_groups_and_lattice_values(tmp_path):
-    """The Re 40 case at 16 across with a 66-node mesh: a few coupled steps in-process."""
-    data = _paper("re40", nodes_across=16, refinement=2, spinup=0.5)
+    """The Re 40 case at 16 across with a 66-node mesh: a few coupled steps in-process (Pe 10:
+    the shipped Pe 20 is refused at 16 across, cell Peclet number 6.25)."""
+    data = _paper("re40", nodes_across=16, refinement=2, spinup=0.5, pe=10.0)
     for role in ("flow", "membrane", "transport"):
         data[role]["output_every"] = 0
     data["membrane"]["diagnostics_every"] = 1
@@ -317,7 +319,7 @@ def test_time_origin_from_the_diagnostics(tmp_path):
 def _scaled_membrane_case(tmp_path, factor: float, steps: int):
     """The Re 40 case at 16 across (refinement 3) with G_s and k_c times ``factor``, flow and
     membrane only, given in lattice units (the groups would refuse it)."""
-    data = expand_case(_paper("re40", nodes_across=16, refinement=3, spinup=0.5))
+    data = expand_case(_paper("re40", nodes_across=16, refinement=3, spinup=0.5, pe=10.0))
     lat = data["case"]["lattice"]
     mem = data["membrane"]
     mem["G_s"] *= factor
@@ -359,7 +361,7 @@ def test_time_origin_estimate_against_a_run(tmp_path):
     early (24 across: 370.8 against 356, 0.034 l/U); about a minute."""
     from coupler.launch import run_case
 
-    data = _paper("re40", nodes_across=16, refinement=3)
+    data = _paper("re40", nodes_across=16, refinement=3, pe=10.0)
     for role in ("flow", "membrane"):
         data[role]["output_every"] = 0
     data["membrane"]["diagnostics_every"] = 1
