@@ -350,8 +350,9 @@ def main(argv=None):
         write_duct_error(rows, suffix)
 
     out["load_average_end"] = list(os.getloadavg())
-    if max(out["load_average_start"][0], out["load_average_end"][0]) > 1.5:
-        out["note"] = ("measured on a loaded machine (load average above 1.5 on 2 cores): "
+    # the end figure includes this benchmark's own threads: the start one tells of other load
+    if out["load_average_start"][0] > 1.5:
+        out["note"] = ("measured on a loaded machine (load average above 1.5 on 2 cores at the start): "
                        "re-measure on a quiet machine before quoting absolute figures")
     json_path = RESULTS / f"flow{suffix}.json"
     json_path.write_text(json.dumps(out, indent=2))

@@ -279,8 +279,9 @@ def main(argv=None):
 
 def finish(res, quick, suffix):
     res["load_average_end"] = list(os.getloadavg())
-    if max(res["load_average_start"][0], res["load_average_end"][0]) > 1.5:
-        res["note"] = ("measured on a loaded machine (load average above 1.5 on 2 cores): "
+    # the end figure includes this benchmark's own threads: the start one tells of other load
+    if res["load_average_start"][0] > 1.5:
+        res["note"] = ("measured on a loaded machine (load average above 1.5 on 2 cores at the start): "
                        "re-measure on a quiet machine before quoting absolute figures")
     out = ROOT / "bench" / "results" / f"transport{suffix}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
