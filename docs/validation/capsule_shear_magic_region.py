@@ -52,40 +52,12 @@ def duct_errors():
 def shell_mobility(radius, margin, box=8.0, tau=1.0, kernel="peskin4"):
     """Radial and toroidal l = 2 mobility errors of the shell with the Lambda region."""
     sys.path.insert(0, str(HERE))
-    from ib_shell_mobility import EXACT, node_areas, patterns
+    from ib_shell_mobility import EXACT, mobility
 
     from flow_lbm.collision import WALL_MAGIC
-    from flow_lbm.ib import Support, sheet_magic
-    from flow_lbm.solver import FlowSolver
-    from membrane_fem.mesh import octahedron_sphere
 
-    n = int(round(box * radius))
-    c = np.array([n / 2 - 0.37, n / 2 - 0.21, n / 2 - 0.13])
-    x, t = octahedron_sphere(max(2, int(round(4 + np.log2(radius / 4.0)))), radius, c)
-    area = node_areas(x, t)
-    pats = patterns(x, c)
-    nu = (tau - 0.5) / 3.0
-    sup = Support(kernel)
-    sup.update(x, (n, n, n), "shell")
-    sbox = tuple((int(np.floor(x[:, a].min())) - 2, int(np.floor(x[:, a].max())) + 3) for a in range(3))
-    chunk = int(0.25 * n * n / nu / (4 * np.pi ** 2)) + 50
-    out = {}
-    for name in ("R", "T"):
-        g = pats[name]
-        s = FlowSolver((n, n, n), tau, collision="trt", magic=WALL_MAGIC, force_field=True,
-                       force_magic=sheet_magic(kernel))
-        s.set_force_magic_box(sbox, margin)
-        sup.spread(1e-5 * g * area[:, None], s.force)
-        u, old = np.zeros_like(x), None
-        for _ in range(400):
-            s.step(chunk)
-            sup.interpolate(s.velocity(), out=u)
-            if old is not None and np.abs(u - old).max() < 1e-6 * np.abs(u).max():
-                break
-            old = u.copy()
-        mob = float((area[:, None] * u * g).sum() / (area[:, None] * g * g).sum()) / (1e-5 * radius / nu)
-        out[name] = mob / EXACT[name] - 1.0
-    return out
+    m = mobility(radius, WALL_MAGIC, box, tau, kernel, region_margin=margin, names=("R", "T"))
+    return {name: m[name][name] / EXACT[name] - 1.0 for name in ("R", "T")}
 
 
 def capsule_errors(cas):

@@ -50,9 +50,16 @@ def patterns(x, c):
     return {"R": y[:, None] * n, "P": grad, "T": np.cross(n, grad)}
 
 
-def mobility(radius, magic, box=4.0, tau=1.0, kernel="peskin4"):
-    """``{pattern: {pattern: coefficient}}`` of the steady interpolated velocity."""
-    from flow_lbm.ib import Support
+def mobility(radius, magic, box=4.0, tau=1.0, kernel="peskin4", region_margin=None,
+             names=("R", "P", "T")):
+    """``{pattern: {pattern: coefficient}}`` of the steady interpolated velocity, for the force
+    patterns ``names``.
+
+    ``region_margin``: the cross-slot's configuration instead of one Lambda everywhere: ``magic``
+    on the lattice and ``sheet_magic(kernel)`` on the shell's box grown by this many nodes
+    (:meth:`flow_lbm.solver.FlowSolver.set_force_magic_box`).
+    """
+    from flow_lbm.ib import Support, sheet_magic
     from flow_lbm.solver import FlowSolver
     from membrane_fem.mesh import octahedron_sphere
 
@@ -65,9 +72,15 @@ def mobility(radius, magic, box=4.0, tau=1.0, kernel="peskin4"):
     sup = Support(kernel)
     sup.update(x, (n, n, n), "shell")
     chunk = int(0.25 * n * n / nu / (4 * np.pi ** 2)) + 50  # a quarter of the slowest decay
+    region = {} if region_margin is None else {"force_magic": sheet_magic(kernel)}
+    sbox = tuple((int(np.floor(x[:, a].min())) - 2, int(np.floor(x[:, a].max())) + 3)
+                 for a in range(3))
     out = {}
-    for name, g in pats.items():
-        s = FlowSolver((n, n, n), tau, collision="trt", magic=magic, force_field=True)
+    for name in names:
+        g = pats[name]
+        s = FlowSolver((n, n, n), tau, collision="trt", magic=magic, force_field=True, **region)
+        if region_margin is not None:
+            s.set_force_magic_box(sbox, region_margin)
         sup.spread(1e-5 * g * area[:, None], s.force)
         u, old = np.zeros_like(x), None
         for _ in range(400):
