@@ -1,5 +1,5 @@
-"""Collect the figures of the reference study's scene (issue "the cross-slot scene, set up in
-its own dimensionless terms, and correct") into ``paper_scene.json`` next to this file.
+"""Collect the figures of the reference study's cross-slot scene and of its own checks into
+``paper_scene.json`` next to this file.
 
     .venv/bin/python docs/validation/paper_scene.py
 

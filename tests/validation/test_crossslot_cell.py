@@ -1,4 +1,4 @@
-"""A cell in the cross-slot at Re 0.4 (issue 10 point 7; docs/validation/crossslot_cell.md).
+"""A cell in the cross-slot at Re 0.4 (docs/validation/crossslot_cell.md).
 
 The shipped case ``cases/paper/re0.4.toml`` (the study's viscous regime: Re 0.4,
 ``lambda_mu = 0.5``, ``a/l = 0.4``, Skalak C = 1, ``k_c/(G_s a^2) = 0.004``, hyperelastic) at
