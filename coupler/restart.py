@@ -238,6 +238,28 @@ def _case_key(path) -> str:
     return ".".join(str(p) for p in path) or "case"
 
 
+def case_change(old: dict, case) -> tuple | None:
+    """The first key (other than ``coupling.steps`` and the case's path) in which ``case``
+    differs from a resolved case ``old`` (``case.resolved.json``), as ``(dotted key, old value,
+    new value)`` ("(absent)" for a missing key); None when they are the same."""
+    from coupler.caseio import as_dict
+    from coupler.output import _json_default
+
+    new = json.loads(json.dumps(as_dict(case), default=_json_default))
+    for tree in (old, new):
+        tree.pop("path", None)
+        if isinstance(tree.get("coupling"), dict):
+            tree["coupling"].pop("steps", None)
+    diff = _difference(old, new)
+    if diff is None:
+        return None
+    was, now = old, new
+    for p in diff:
+        was = was.get(p, "(absent)") if isinstance(was, dict) else was
+        now = now.get(p, "(absent)") if isinstance(now, dict) else now
+    return _case_key(diff), was, now
+
+
 def check_restart(case, out_dir, force: bool = False) -> int:
     """The checks of ``--restart`` on the run folder, before anything is written.
 
@@ -254,8 +276,7 @@ def check_restart(case, out_dir, force: bool = False) -> int:
         checkpoints at different steps (roles and steps named); a damaged checkpoint;
         ``coupling.steps`` before the checkpoint.
     """
-    from coupler.caseio import as_dict
-    from coupler.output import _json_default, check_output
+    from coupler.output import check_output
 
     out = Path(out_dir)
     for role in case.roles:
@@ -263,19 +284,9 @@ def check_restart(case, out_dir, force: bool = False) -> int:
     stored = out / "case.resolved.json"
     if not stored.is_file():
         raise CaseError(f"--restart: {out} holds no case.resolved.json (not a coupled run folder)")
-    old = json.loads(stored.read_text())
-    new = json.loads(json.dumps(as_dict(case), default=_json_default))
-    for tree in (old, new):
-        tree.pop("path", None)
-        if isinstance(tree.get("coupling"), dict):
-            tree["coupling"].pop("steps", None)
-    diff = _difference(old, new)
-    if diff is not None:
-        key = _case_key(diff)
-        was, now = old, new
-        for p in diff:
-            was = was.get(p, "(absent)") if isinstance(was, dict) else was
-            now = now.get(p, "(absent)") if isinstance(now, dict) else now
+    changed = case_change(json.loads(stored.read_text()), case)
+    if changed is not None:
+        key, was, now = changed
         raise CaseError(f"{key}: differs from the run in {out} (was {was!r}, now {now!r}); a "
                         "restart may change only coupling.steps")
     directory = out / CHECKPOINTS

@@ -285,26 +285,14 @@ def point_state(run_dir: Path, steps: int) -> tuple:
 def _changed_key(case, run_dir: Path) -> str | None:
     """The first case key (other than ``coupling.steps``) in which ``case`` differs from the
     run recorded in ``run_dir``, as ``"key (was .., now ..)"``; None if the same."""
-    from coupler.caseio import as_dict
-    from coupler.output import _json_default
-    from coupler.restart import _case_key, _difference
+    from coupler.restart import case_change
 
     old = _read_json(run_dir / "case.resolved.json")
-    if old is None:
+    changed = None if old is None else case_change(old, case)
+    if changed is None:
         return None
-    new = json.loads(json.dumps(as_dict(case), default=_json_default))
-    for tree in (old, new):
-        tree.pop("path", None)
-        if isinstance(tree.get("coupling"), dict):
-            tree["coupling"].pop("steps", None)
-    diff = _difference(old, new)
-    if diff is None:
-        return None
-    was, now = old, new
-    for p in diff:
-        was = was.get(p, "(absent)") if isinstance(was, dict) else was
-        now = now.get(p, "(absent)") if isinstance(now, dict) else now
-    return f"{_case_key(diff)} (was {was!r}, now {now!r})"
+    key, was, now = changed
+    return f"{key} (was {was!r}, now {now!r})"
 
 
 def _cores() -> list:
