@@ -289,7 +289,7 @@ def machine():
 class ThreadProbe:
     """Records the numba thread count that a solver's step actually runs with.
 
-    The solvers enter ``coupler._numba_env.numba_threads(n)`` around their kernels; this wraps
+    The solvers enter ``runtime.numba_env.numba_threads(n)`` around their kernels; this wraps
     that name in the given solver modules and records :func:`numba.get_num_threads` inside it,
     so a benchmark row's ``threads`` is what ran, not what was asked for. :meth:`take` returns
     (and clears) the counts seen since the last call.

@@ -6,11 +6,11 @@ lattice) with its 4098-node cell (radius 16, octahedron refinement 5), viscosity
 Each round moves the cell by a fraction of a lattice spacing (so the box moves, as in a run)
 and times
 
-* ``full``: what ``FlowParticipant._contrast`` did before: :func:`coupler.geometry.inside_flags`
+* ``full``: what ``FlowParticipant._contrast`` did before: :func:`runtime.geometry.inside_flags`
   over the lattice, ``np.where(inside, tau_in, tau_out)`` into the tau field and
   ``FlowSolver.set_tau`` (a copy and a check over the lattice);
 * ``box``: ``FlowParticipant._contrast`` now: the previous box reset, the flags and tau of the
-  current box (:func:`coupler.geometry.inside_flags_box`, numba kernels);
+  current box (:func:`runtime.geometry.inside_flags_box`, numba kernels);
 
 with the tau field of both checked equal after every round. Medians of ``--repeats`` rounds;
 one numba thread (the kernels are serial).
@@ -40,7 +40,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="40 across, 1026-node cell")
     ap.add_argument("--repeats", type=int, default=None)
     args = ap.parse_args(argv)
-    from coupler.geometry import inside_flags
+    from runtime.geometry import inside_flags
     from flow_lbm.participant import FlowParticipant
     from membrane_fem.mesh import octahedron_sphere
 

@@ -19,7 +19,7 @@ partners still setting up) is left out:
 * ``flow_lbm``: collide-and-stream, with the velocity field the transport reads written by
   the same kernel (``FlowSolver.step(velocity_out=...)``); ``flow_velocity``: the velocity after
   the step on the box around the cell (for the interpolation; part of ``ib``); ``ib``: support,
-  spreading and interpolation (flow_lbm.ib) + that box velocity; ``geometry``: inside flags / cut links (coupler.geometry, in the transport's
+  spreading and interpolation (flow_lbm.ib) + that box velocity; ``geometry``: inside flags / cut links (runtime.geometry, in the transport's
   ``set_membrane`` and the flow's viscosity contrast);
 * ``membrane``: forces + damage + move; ``transport``: the D3Q7 step without its geometry;
 * ``exchange``: the step's wall time not covered by the critical chain of the serial scheme

@@ -1,12 +1,14 @@
-"""coupler: the co-simulation driver and the infrastructure every solver shares.
+"""coupler: the co-simulation driver.
 
-Lightweight on import (no MPI, no numba): case-file validation (:mod:`coupler.caseio`),
-run folders, HDF5/XDMF output and diagnostics (:mod:`coupler.output`), atomic
-checkpoints (:mod:`coupler.checkpoint`), terminal progress (:mod:`coupler.progress`),
-error types (:mod:`coupler.errors`) and the mesh-lattice geometry (:mod:`coupler.geometry`).
-The coupled step loop, launching and record/replay live in their own modules.
+The interface contract (:mod:`coupler.contract`), the participant base class
+(:mod:`coupler.participant`), the data transports (:mod:`coupler.transports`: in-process and
+MPI), launching (:mod:`coupler.launch`), restarts (:mod:`coupler.restart`), record/replay
+(:mod:`coupler.record`), the study's dimensionless groups (:mod:`coupler.groups`) and the
+sweep driver (:mod:`coupler.sweep`). The infrastructure it shares with the solvers (errors,
+case I/O, output, checkpoints, progress, numba settings, mesh-lattice geometry) is the
+:mod:`runtime` package, one layer below.
 """
 
-from coupler._numba_env import configure_numba_cache
+from runtime.numba_env import configure_numba_cache
 
 configure_numba_cache()

@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 
 def _parser() -> argparse.ArgumentParser:

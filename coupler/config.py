@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
 
-from coupler.caseio import build, load_toml, require
+from runtime.caseio import build, load_toml, require
 from coupler.contract import ROLES, Scheme
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 __all__ = ["CouplingConfig", "Threads", "Solvers", "CoupledCase", "load_case", "case_from_dict",
            "ROLE_SECTIONS", "OTHER_SECTIONS"]

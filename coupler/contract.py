@@ -25,7 +25,7 @@ from typing import Mapping
 
 import numpy as np
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 ROLES = ("flow", "membrane", "transport")
 """Contract roles (the order of processes and of outputs)."""
@@ -126,7 +126,7 @@ FIELDS: dict[str, FieldSpec] = {
                   doc="fluid velocity at the lattice nodes, component first"),
         FieldSpec("flow.inside", _LAT, "bool", "flag", "flow", ("transport",), "step",
                   initial=True, optional=True, volume=True,
-                  doc="inside flag of the cell at the lattice nodes (coupler.geometry."
+                  doc="inside flag of the cell at the lattice nodes (runtime.geometry."
                       "inside_flags of the positions the flow used this step)"),
         FieldSpec("flow.solid", _LAT, "uint8", "flag", "flow", ("transport",), None,
                   optional=True,

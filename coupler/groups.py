@@ -28,7 +28,7 @@ Definitions (the study's where it gives them):
 
 The lattice time step is fixed by exactly one of ``tau`` (relaxation time of the outer fluid) or
 ``mach`` (``u_max / c_s`` of the inlet profile, ``u_max = 2.09626 U``). Refused before anything is
-written (:class:`~coupler.errors.CaseError`, one line naming the key): a relaxation time (outer or
+written (:class:`~runtime.errors.CaseError`, one line naming the key): a relaxation time (outer or
 inner) below :data:`TAU_LIMIT` of the collision model, ``Ma > 0.1``, a cell Reynolds number
 ``Re / W`` above :data:`flow_lbm.crossslot.MAX_CELL_RE`, a mean mesh edge outside
 :data:`EDGE_RANGE` lattice spacings, a membrane beyond the explicit stability estimate
@@ -43,8 +43,8 @@ from dataclasses import asdict, dataclass
 from functools import lru_cache
 from typing import Optional
 
-from coupler.caseio import build, require
-from coupler.errors import CaseError
+from runtime.caseio import build, require
+from runtime.errors import CaseError
 
 __all__ = ["CrossSlotGroups", "TAU_LIMIT", "EDGE_RANGE", "STABILITY_LIMIT", "MAXWELL_MIN_STEPS",
            "MAXWELL_ACCURACY", "resolve", "expand_case", "groups_from_sections", "membrane_stability",
@@ -701,7 +701,7 @@ def time_origin(run_dir) -> dict:
 
     import numpy as np
 
-    from coupler.output import read_diagnostics
+    from runtime.output import read_diagnostics
 
     run = Path(run_dir)
     res = json.loads((run / "case.resolved.json").read_text())["extra"]["case"]

@@ -49,8 +49,8 @@ import numpy as np
 
 from coupler.config import CoupledCase, TransportKind
 from coupler.contract import check_declarations
-from coupler.errors import CaseError, InstabilityError
-from coupler.output import RunWriter, check_run_dir, prepare_run_dir, write_resolved_case, \
+from runtime.errors import CaseError, InstabilityError
+from runtime.output import RunWriter, check_run_dir, prepare_run_dir, write_resolved_case, \
     write_summary
 from coupler.participant import ParticipantFailed, RunInterrupted, RunTimeout, StopRequested
 
@@ -238,7 +238,7 @@ def _startup_text(case, restart: bool) -> str:
 
 def _checkpoint_step(out: Path, roles) -> int | None:
     """The step of the last complete set of checkpoints in ``out``, or None."""
-    from coupler.checkpoint import read_manifest
+    from runtime.checkpoint import read_manifest
     from coupler.restart import CHECKPOINTS
 
     entries = read_manifest(out / CHECKPOINTS)
@@ -248,7 +248,7 @@ def _checkpoint_step(out: Path, roles) -> int | None:
 
 def _clean_after_stop(out: Path) -> None:
     """Leave only complete files: each output's spare copy and empty crash reports removed."""
-    from coupler.output import recover_output
+    from runtime.output import recover_output
 
     names = {p.name[1:-len(".h5.spare")] for p in out.glob(".*.h5.spare")}
     names |= {p.name[1:-len(".h5.prev")] for p in out.glob(".*.h5.prev")}
@@ -266,7 +266,7 @@ def _clean_after_stop(out: Path) -> None:
 def clean_checkpoints(out) -> None:
     """Remove the lock file and an empty ``.pending`` folder of ``out/checkpoints`` (call it
     when no participant runs any more)."""
-    from coupler.checkpoint import LOCK
+    from runtime.checkpoint import LOCK
     from coupler.restart import CHECKPOINTS, PENDING
 
     ckpt = Path(out) / CHECKPOINTS
@@ -307,7 +307,7 @@ def _failed(out: Path, case, exc: ParticipantFailed, info: dict) -> None:
 
 
 def _run_inprocess(case, participants, out, progress, limit, restart=False):
-    from coupler.progress import Progress
+    from runtime.progress import Progress
     from coupler.transports.inprocess import run_inprocess
 
     n = case.coupling.steps
@@ -654,7 +654,7 @@ def worker_main(role: str, case_path, out_dir, steps: int | None = None,
 
     from coupler.config import load_case
     from coupler.participant import Interrupted, describe_exception, run_participant
-    from coupler.progress import Progress
+    from runtime.progress import Progress
     from coupler.registry import create
     from coupler.transports.mpi import MPILink
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from coupler.contract import INIT, ContractError, Declaration, Plan, Scheme, check_array, \
     check_declarations
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 __all__ = ["Participant", "Context", "Result", "run_participant", "apply_threads", "Aborted",
            "Interrupted", "ParticipantFailed", "RunTimeout", "RunInterrupted", "StopRequested"]
@@ -86,7 +86,7 @@ class Context:
         ``k``: :meth:`Participant.restore_state` follows :meth:`Participant.initialize`,
         so initialize may skip work whose result it replaces (a spin-up) and must not
         write again what the earlier run wrote (the first frame of its output files:
-        :func:`coupler.output.resume_run_writer` keeps the earlier frames up to ``k``).
+        :func:`runtime.output.resume_run_writer` keeps the earlier frames up to ``k``).
     progress : bool
         Whether the participant may report the progress of long work of its own on stderr
         (the flow's spin-up); False under ``--quiet``.

@@ -23,7 +23,7 @@ import h5py
 import numpy as np
 
 from coupler.contract import INIT, Declaration, Plan
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 __all__ = ["Recorder", "Recording", "declaration_to_json", "declaration_from_json"]
 

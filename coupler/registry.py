@@ -13,7 +13,7 @@ from __future__ import annotations
 import importlib
 from typing import Callable
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 __all__ = ["REGISTRY", "register", "resolve", "create", "names"]
 

@@ -2,7 +2,7 @@
 
 With ``coupling.checkpoint_every = K`` every participant saves, after all its stages of
 each step ``s`` with ``(s + 1) % K == 0``, one file ``DIR/checkpoints/<role>.ckpt.h5``
-(:func:`coupler.checkpoint.save_checkpoint`, ``meta["step"] = s + 1``, the number of
+(:func:`runtime.checkpoint.save_checkpoint`, ``meta["step"] = s + 1``, the number of
 completed steps) holding
 
 - ``state.<key>``: its own state, :meth:`Participant.checkpoint_state` (``meta["state"]``
@@ -39,10 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
-from coupler.checkpoint import checkpoint_entry, load_checkpoint, locked, read_manifest, \
+from runtime.checkpoint import checkpoint_entry, load_checkpoint, locked, read_manifest, \
     save_checkpoint, write_manifest
 from coupler.contract import INIT
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 __all__ = ["CHECKPOINTS", "supports_checkpoint", "require_checkpointing", "inflight_fields",
            "init_receivers", "inflight_receivers", "save_coupled", "Restored", "load_restart",
@@ -242,8 +242,8 @@ def case_change(old: dict, case) -> tuple | None:
     """The first key (other than ``coupling.steps`` and the case's path) in which ``case``
     differs from a resolved case ``old`` (``case.resolved.json``), as ``(dotted key, old value,
     new value)`` ("(absent)" for a missing key); None when they are the same."""
-    from coupler.caseio import as_dict
-    from coupler.output import _json_default
+    from runtime.caseio import as_dict
+    from runtime.output import _json_default
 
     new = json.loads(json.dumps(as_dict(case), default=_json_default))
     for tree in (old, new):
@@ -276,7 +276,7 @@ def check_restart(case, out_dir, force: bool = False) -> int:
         checkpoints at different steps (roles and steps named); a damaged checkpoint;
         ``coupling.steps`` before the checkpoint.
     """
-    from coupler.output import check_output
+    from runtime.output import check_output
 
     out = Path(out_dir)
     for role in case.roles:
@@ -308,7 +308,7 @@ def prepare_restart(out_dir) -> Path:
     """Clear what the interrupted run left that the restart must not read: its failure
     reports (``failed.*.txt``, ``fatal.*.txt``), the participants' last reports and
     incomplete checkpoint sets (the outputs are repaired by each participant's
-    :func:`coupler.output.resume_run_writer`)."""
+    :func:`runtime.output.resume_run_writer`)."""
     out = Path(out_dir)
     for pattern in ("failed.*.txt", "fatal.*.txt", ".failed.*.part", ".participant.*.json*",
                     ".stop"):
@@ -325,7 +325,7 @@ def _set_aside_broken_recordings(folder: Path) -> None:
     restarted run record afresh from its first step."""
     import sys
 
-    from coupler.output import _readable
+    from runtime.output import _readable
 
     for p in sorted(folder.glob("*.h5")) if folder.is_dir() else ():
         if not _readable(p):

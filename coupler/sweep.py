@@ -68,7 +68,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 __all__ = ["Point", "Sweep", "parse_values", "dump_toml", "point_name", "plan_sweep",
            "run_sweep", "sweep_main", "point_state", "read_outputs", "write_results"]
@@ -354,7 +354,7 @@ def plan_sweep(base, vary: dict, out, *, jobs: int = 0, transport: str | None = 
     if isinstance(base, dict):
         base_data = base
     else:
-        from coupler.caseio import load_toml
+        from runtime.caseio import load_toml
 
         base_data = load_toml(base)
     out = Path(out)
@@ -469,7 +469,7 @@ def _load_point_record(p: Point) -> None:
 
 
 def _save_point_record(p: Point) -> None:
-    from coupler.output import _write_atomically
+    from runtime.output import _write_atomically
 
     _write_atomically(p.folder / "point.json", json.dumps(
         {"name": p.name, "values": p.values, "status": p.status, "runs": p.runs},
@@ -631,7 +631,7 @@ def read_outputs(run_dir: Path, outputs=None) -> dict:
     """``{output: value}`` of a completed run folder (see the module's description)."""
     import numpy as np
 
-    from coupler.output import read_diagnostics
+    from runtime.output import read_diagnostics
 
     summary = _read_json(run_dir / "summary.json") or {}
     h5 = run_dir / "run.h5"
@@ -750,7 +750,7 @@ def load_sweep_file(path) -> dict:
     CaseError
         No ``[sweep]`` table, no ``base``, an unknown key, a ``vary`` that is no table.
     """
-    from coupler.caseio import load_toml
+    from runtime.caseio import load_toml
 
     data = load_toml(path)
     table = data.get("sweep")
@@ -772,7 +772,7 @@ def load_sweep_file(path) -> dict:
 
 def sweep_main(args, echo=print) -> int:
     """``cellflow sweep`` (see the module's description); returns the exit status."""
-    from coupler.caseio import load_toml
+    from runtime.caseio import load_toml
 
     data = load_toml(args.case)
     if "sweep" in data:

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from coupler.caseio import build, require
+from runtime.caseio import build, require
 from coupler.contract import Declaration
 from coupler.participant import Participant
 

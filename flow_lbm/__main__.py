@@ -16,7 +16,7 @@ import argparse
 import sys
 import warnings
 
-from coupler.errors import CaseError, InstabilityError
+from runtime.errors import CaseError, InstabilityError
 
 
 def _parser():
@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     from flow_lbm.units import AccuracyWarning
 
     try:
-        from coupler.output import check_output, prepare_run_dir
+        from runtime.output import check_output, prepare_run_dir
         from flow_lbm.config import load_flow_case
 
         with warnings.catch_warnings(record=True) as caught:

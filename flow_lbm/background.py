@@ -7,7 +7,7 @@ a later run with a cell then starts from the converged flow). A run that reaches
 state without a cached flow saves its own.
 
 Layout: ``<cache>/<hash>/flow.ckpt.h5`` plus ``manifest.json``, written atomically by
-:func:`coupler.checkpoint.save_checkpoint` (a crashed write leaves no half file behind); the
+:func:`runtime.checkpoint.save_checkpoint` (a crashed write leaves no half file behind); the
 metadata repeats the full key, so a load compares the key itself, not only its hash, and
 refuses (with a message, then spins up) a flow saved for other parameters or by another
 solver class (dense and sparse layouts differ; a distributed solver is not supported yet:
@@ -117,8 +117,8 @@ def lookup(case, solver, quiet=False) -> BackgroundResult:
         for this key) or "refused" (a file under this hash whose key, format, shape or
         dtype does not match, or that fails its manifest check; nothing loaded).
     """
-    from coupler.checkpoint import has_checkpoint, load_checkpoint
-    from coupler.errors import CaseError
+    from runtime.checkpoint import has_checkpoint, load_checkpoint
+    from runtime.errors import CaseError
 
     key = flow_key(case)
     h = key_hash(key)
@@ -181,7 +181,7 @@ def save(case, solver, steps: int, residual: float, quiet=False) -> BackgroundRe
     BackgroundResult
         ``status`` "saved".
     """
-    from coupler.checkpoint import save_checkpoint
+    from runtime.checkpoint import save_checkpoint
 
     key = flow_key(case)
     h = key_hash(key)

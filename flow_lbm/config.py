@@ -18,7 +18,7 @@ A case file for ``python -m flow_lbm`` looks like::
 
 :func:`load_flow_case` reads and validates it (unknown key, wrong type, missing key, range,
 and the conversion to lattice units of :mod:`flow_lbm.units`), raising a
-:class:`~coupler.errors.CaseError` that names the key before anything runs.
+:class:`~runtime.errors.CaseError` that names the key before anything runs.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ import enum
 import warnings
 from dataclasses import dataclass, field
 
-from coupler.caseio import build, load_toml, require
-from coupler.errors import CaseError  # noqa: F401 - re-exported: what every refusal raises
+from runtime.caseio import build, load_toml, require
+from runtime.errors import CaseError  # noqa: F401 - re-exported: what every refusal raises
 
 from flow_lbm import units as _units
 from flow_lbm.collision import WALL_MAGIC

@@ -54,7 +54,7 @@ import types
 
 import numpy as np
 
-from coupler._numba_env import numba_threads
+from runtime.numba_env import numba_threads
 
 from .boundaries import prepare_links, prepare_planes
 from .geometry import BoundaryLinks
@@ -98,7 +98,7 @@ def is_root(solver) -> bool:
 
 
 class NullWriter:
-    """Stands in for :class:`coupler.output.RunWriter` on ranks other than 0 (writes nothing)."""
+    """Stands in for :class:`runtime.output.RunWriter` on ranks other than 0 (writes nothing)."""
 
     def write_lattice(self, *args, **kwargs):
         pass
@@ -633,11 +633,11 @@ class DistributedFlowSolver:
         return float(self.comm.allreduce(m, op=MPI.SUM))
 
     def check_finite(self):
-        """Raise :class:`coupler.errors.InstabilityError` on a non-finite fluid node (collective)."""
+        """Raise :class:`runtime.errors.InstabilityError` on a non-finite fluid node (collective)."""
         rho, u = self.density(), self.velocity()
         bad = ~(np.isfinite(rho) & np.isfinite(u).all(axis=0)) & ~self.solid
         if bad.any():
-            from coupler.errors import InstabilityError
+            from runtime.errors import InstabilityError
 
             node = tuple(int(v) for v in np.argwhere(bad)[0])
             raise InstabilityError("flow_lbm: non-finite density/velocity", self.time_step,
@@ -768,7 +768,7 @@ def solver_class(case=None, storage=None, comm=None):
     c = comm
     if c is not None and c.Get_size() > 1:
         if storage == "sparse":
-            from coupler.errors import CaseError
+            from runtime.errors import CaseError
 
             raise CaseError("flow.storage: sparse storage runs on one rank only (no MPI decomposition yet)")
         import functools
@@ -779,7 +779,7 @@ def solver_class(case=None, storage=None, comm=None):
 
         return SparseFlowSolver
     if storage != "dense":
-        from coupler.errors import CaseError
+        from runtime.errors import CaseError
 
         raise CaseError(f"flow.storage: 'dense' or 'sparse', got {storage!r}")
     from . import solver as _solver

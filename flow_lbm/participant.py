@@ -4,7 +4,7 @@ One stage, ``step`` (coupler.contract): with the membrane of the previous step (
 ``X^n``, forces ``F^n`` on the fluid)
 
 1. viscosity contrast (``viscosity_ratio != 1`` only): inside flags of ``X^n``
-   (:func:`coupler.geometry.inside_flags_box`) -> relaxation time per node
+   (:func:`runtime.geometry.inside_flags_box`) -> relaxation time per node
    ``tau = 1/2 + lambda (tau_out - 1/2)`` inside, ``tau_out`` outside, updated on the box
    around the membrane only (the previous box reset, the current one computed: no
    full-lattice pass per step; equal bit for bit to the full computation, tested);
@@ -53,11 +53,11 @@ step, for the interpolation), which saves a full-lattice pass per step.
 Before anything runs, the section refuses what cannot work: a cross-slot Mach number
 ``2.09626 U / c_s`` above 0.1, an inner relaxation time ``1/2 + lambda (tau - 1/2)`` below
 0.505, a shear plate speed >= 0.1; :meth:`FlowSection.sphere_clearance` tells the membrane's
-adapter whether its cell lies in the fluid. Blow-ups (:data:`coupler.errors.SPEED_BOUND`):
+adapter whether its cell lies in the fluid. Blow-ups (:data:`runtime.errors.SPEED_BOUND`):
 the velocity on the box around the membrane is checked every step (it is computed for the
 interpolation anyway), the whole lattice, spin-up included, every :func:`check_interval` steps
 (derived from the fastest speed; on the velocity the fused collision writes, no extra pass);
-a failure raises :class:`~coupler.errors.InstabilityError` with the step, the node and |u|.
+a failure raises :class:`~runtime.errors.InstabilityError` with the step, the node and |u|.
 
 Checkpoints of a coupled run (:mod:`coupler.restart`): the solver state
 (:meth:`FlowSolver.state_arrays`: populations, time step and so the AA parity, force field,
@@ -80,11 +80,11 @@ from typing import Optional
 import numpy as np
 from numba import njit, prange
 
-from coupler.caseio import build, require
+from runtime.caseio import build, require
 from coupler.contract import Declaration
-from coupler.errors import SPEED_BOUND, CaseError, InstabilityError
+from runtime.errors import SPEED_BOUND, CaseError, InstabilityError
 from coupler.participant import Participant
-from coupler.progress import Progress
+from runtime.progress import Progress
 
 __all__ = ["FlowParticipant", "FlowSection", "macroscopic_velocity"]
 
@@ -171,7 +171,7 @@ class FlowSection:
     check_every : int
         Steps between refreshes of an unread ``flow.velocity`` and mass levellings, and the
         longest interval between two whole-lattice blow-up checks (|u| finite and below
-        :data:`coupler.errors.SPEED_BOUND`; they run every :func:`check_interval` steps,
+        :data:`runtime.errors.SPEED_BOUND`; they run every :func:`check_interval` steps,
         derived from the fastest speed; the box around the membrane is checked every step),
         >= 1.
     output_every : int
@@ -733,7 +733,7 @@ class FlowParticipant(Participant):
         self.next_check = self._interval(self.max_speed)
         self.writer = None
         if self.cfg.output_every and context.out_dir is not None:
-            from coupler.output import RunWriter, resume_run_writer
+            from runtime.output import RunWriter, resume_run_writer
 
             if context.restart_step is None:
                 self.writer = RunWriter(context.out_dir, "flow")
@@ -798,7 +798,7 @@ class FlowParticipant(Participant):
         other key, other lattice, unreadable) or "not saved (not finite)", with the cache
         folder ``path`` and the ``key`` hash. The cached state is the populations and the
         time step (the force field is zero and there is no tau field during the spin-up)."""
-        from coupler.checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
+        from runtime.checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
         from flow_lbm.background import DEFAULT_DIR, key_hash
 
         c, s = self.cfg, self.solver
@@ -852,7 +852,7 @@ class FlowParticipant(Participant):
 
     def _spin_steps(self, n):
         """``n`` flow-only spin-up steps, the velocity checked for a blow-up (``|u| <``
-        :data:`coupler.errors.SPEED_BOUND`, finite) after every :func:`check_interval` steps
+        :data:`runtime.errors.SPEED_BOUND`, finite) after every :func:`check_interval` steps
         (from the fastest speed measured and the scene's :attr:`FlowSection.reference_speed`),
         on the velocity the collision of the last step of each interval used (written by the
         fused bulk kernel); the same states as one ``_step_solver(n)``."""
@@ -887,7 +887,7 @@ class FlowParticipant(Participant):
     def _scan(self, u, box, step, what):
         """Largest speed of ``u`` on ``box`` (None: the whole lattice); raises
         :class:`InstabilityError` (``what``, ``step``, the first node, its speed) when a speed
-        is not finite or above :data:`coupler.errors.SPEED_BOUND`."""
+        is not finite or above :data:`runtime.errors.SPEED_BOUND`."""
         if getattr(self, "_row_max", None) is None:
             self._row_max = np.zeros(self.shape[0])
             self._row_bad = np.zeros(self.shape[0], dtype=np.int64)
@@ -941,11 +941,11 @@ class FlowParticipant(Participant):
 
         Equal bit for bit to the full computation (``inside = inside_flags(x)``, ``tau =
         where(inside, tau_in, tau_out)`` cast to the solver's precision): every node outside
-        :func:`coupler.geometry.mesh_box` is outside the closed mesh, so only the previous
+        :func:`runtime.geometry.mesh_box` is outside the closed mesh, so only the previous
         box (reset to outside / ``tau_out``) and the current one (flags and tau computed)
         can change. The first call, and the first after a restore, reset the whole lattice
         once (``self.contrast_box`` None)."""
-        from coupler.geometry import inside_flags_box, mesh_box
+        from runtime.geometry import inside_flags_box, mesh_box
 
         t0 = time.perf_counter()
         s = self.solver

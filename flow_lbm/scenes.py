@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from coupler.caseio import as_dict
-from coupler.errors import CaseError, InstabilityError
+from runtime.caseio import as_dict
+from runtime.errors import CaseError, InstabilityError
 
 from flow_lbm.config import Drive, FlowCase, OutletModel, Precision, SceneType, WallModel
 
@@ -206,13 +206,13 @@ def run_scene(scene: Scene, out_dir, restart: bool = False, progress: bool = Tru
     ----------
     scene : Scene
     out_dir : path-like
-        Prepared run folder (:func:`coupler.output.prepare_run_dir`), or the folder of an
+        Prepared run folder (:func:`runtime.output.prepare_run_dir`), or the folder of an
         earlier run when ``restart``.
     restart : bool
         Continue from ``out_dir/checkpoints`` (the fields and diagnostics the interrupted run
         wrote up to its checkpoint are kept; the case must match).
     progress : bool
-        Show progress on stderr (:class:`coupler.progress.Progress`).
+        Show progress on stderr (:class:`runtime.progress.Progress`).
     stop_at : int, optional
         Stop after this absolute step as if interrupted (no summary, no final fields);
         for testing restarts.
@@ -228,9 +228,9 @@ def run_scene(scene: Scene, out_dir, restart: bool = False, progress: bool = Tru
     CaseError
         ``restart`` without a checkpoint, or with a different case.
     """
-    from coupler.checkpoint import load_checkpoint, save_checkpoint
-    from coupler.output import RunWriter, write_resolved_case, write_summary
-    from coupler.progress import Progress
+    from runtime.checkpoint import load_checkpoint, save_checkpoint
+    from runtime.output import RunWriter, write_resolved_case, write_summary
+    from runtime.progress import Progress
 
     out = Path(out_dir)
     from flow_lbm.parallel import NullWriter, is_root
@@ -394,7 +394,7 @@ def _copy_until(old_h5, writer, step0):
     """Copy the field frames and diagnostics rows of an interrupted run up to ``step0``."""
     import h5py
 
-    from coupler.output import read_lattice
+    from runtime.output import read_lattice
 
     with h5py.File(old_h5, "r") as f:
         frames = sorted(int(s) for s in f["fields"]) if "fields" in f else []

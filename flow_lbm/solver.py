@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from coupler._numba_env import numba_threads
+from runtime.numba_env import numba_threads
 
 from .boundaries import padded_flat, plane_nodes, prepare_links, prepare_planes
 from .collision import WALL_MAGIC, get_collision
@@ -27,7 +27,7 @@ _L = D3Q19
 
 
 def _errors():
-    from coupler.errors import InstabilityError
+    from runtime.errors import InstabilityError
 
     return InstabilityError
 
@@ -476,7 +476,7 @@ class FlowSolver:
             self.set_tau(state["tau_field"])
 
     def check_finite(self):
-        """Raise :class:`coupler.errors.InstabilityError` naming the step and the first fluid
+        """Raise :class:`runtime.errors.InstabilityError` naming the step and the first fluid
         node whose density or velocity is not finite (call every k steps, not every step)."""
         rho = self.density()
         u = self.velocity()

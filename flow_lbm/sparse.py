@@ -37,7 +37,7 @@ import inspect
 
 import numpy as np
 
-from coupler._numba_env import numba_threads
+from runtime.numba_env import numba_threads
 
 from .boundaries import padded_flat, prepare_links, prepare_planes
 from .collision import WALL_MAGIC, equilibrium, get_collision

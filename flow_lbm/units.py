@@ -17,7 +17,7 @@ Given the resolution and any two of (``Re``, ``U``, ``tau`` or ``nu``) the third
 default, accurate for both BGK and TRT walls) and lowers it, raising ``U`` to the Mach limit,
 only as far as needed to keep ``Ma`` within the limit. A combination that needs
 ``tau - 1/2 < 0.005`` (:data:`TAU_MIN`; unstable or inaccurate) or ``Ma`` above the limit is
-refused with a :class:`~coupler.errors.CaseError` naming the key and the resolution that
+refused with a :class:`~runtime.errors.CaseError` naming the key and the resolution that
 would work; ``tau < 0.52`` (:data:`TAU_WARN`) gives an :class:`AccuracyWarning`.
 
 A body-force-driven square duct needs the force density ``G = -dp/dx`` that gives the mean
@@ -31,7 +31,7 @@ import math
 import warnings
 from dataclasses import dataclass
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 __all__ = [
     "CS2",

@@ -20,7 +20,7 @@ Forces returned by :meth:`Membrane.forces` are the forces ON THE FLUID, -dE/dx.
 The public names below are imported lazily (importing the package loads no numba kernel).
 """
 
-from coupler._numba_env import configure_numba_cache
+from runtime.numba_env import configure_numba_cache
 
 configure_numba_cache()
 

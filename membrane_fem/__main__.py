@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 
-from coupler.errors import CaseError, InstabilityError
+from runtime.errors import CaseError, InstabilityError
 
 
 def _parser():
@@ -44,7 +44,7 @@ def _frame_writer(writer):
 
 def run_case(case, out_dir) -> dict:
     """Run a validated :class:`membrane_fem.config.MembraneCase` into a prepared folder."""
-    from coupler.output import RunWriter, write_resolved_case, write_summary
+    from runtime.output import RunWriter, write_resolved_case, write_summary
 
     from .scenes import run_inflation, run_kinematics, run_viscous
     from .solver import Membrane
@@ -90,8 +90,8 @@ def main(argv=None) -> int:
     """Entry point; returns the exit status."""
     args = _parser().parse_args(argv)
     try:
-        from coupler.caseio import load_case
-        from coupler.output import check_run_dir, prepare_run_dir
+        from runtime.caseio import load_case
+        from runtime.output import check_run_dir, prepare_run_dir
 
         from .config import MembraneCase
 

@@ -1,4 +1,4 @@
-"""Case-file sections of the membrane solver: frozen dataclasses built through :mod:`coupler.caseio`.
+"""Case-file sections of the membrane solver: frozen dataclasses built through :mod:`runtime.caseio`.
 
 A ``[membrane]`` table describes the membrane; its optional sub-tables switch physics on: no
 ``[membrane.bending]`` means no bending term, no ``[membrane.viscosity]`` no viscous branch, no
@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Optional
 
-from coupler.caseio import require
+from runtime.caseio import require
 
 from .laws import LAWS
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 __all__ = [
     "octahedron_sphere",
@@ -122,7 +122,7 @@ def check_closed_oriented(positions: np.ndarray, triangles: np.ndarray, where: s
 
     Checks: shapes and index range; no degenerate triangle; every directed edge used once and its
     reverse used once (closed, manifold, consistent orientation); positive enclosed volume (outward
-    normals). Raises :class:`coupler.errors.CaseError` naming ``where`` and the first offender.
+    normals). Raises :class:`runtime.errors.CaseError` naming ``where`` and the first offender.
     """
     x = np.asarray(positions)
     t = np.asarray(triangles)

@@ -34,7 +34,7 @@ names the key); with the project's flow in the case, a cell whose centre is not 
 whose radius reaches a wall, plate, opening or half the period is refused before the run
 (``membrane.mesh.center`` / ``membrane.mesh.radius``, :meth:`flow_lbm.participant.FlowSection.
 sphere_clearance`). Every step the node forces (:meth:`Membrane.check_forces`: finite and
-``|F_p| < rho`` :data:`coupler.errors.SPEED_BOUND`) and the node velocities are checked, so a
+``|F_p| < rho`` :data:`runtime.errors.SPEED_BOUND`) and the node velocities are checked, so a
 membrane too stiff for the explicit coupling stops as a ``membrane force`` instability.
 
 Checkpoints of a coupled run (:mod:`coupler.restart`): :meth:`Membrane.state_arrays` (positions,
@@ -48,7 +48,7 @@ from typing import Optional
 
 import numpy as np
 
-from coupler.caseio import build, require, take
+from runtime.caseio import build, require, take
 from coupler.contract import Declaration
 from coupler.participant import Participant
 
@@ -182,7 +182,7 @@ class MembraneParticipant(Participant):
         self.writer = None
         self._vel = np.zeros_like(m.positions)
         if self.output_every and getattr(context, "out_dir", None) is not None:
-            from coupler.output import RunWriter, resume_run_writer
+            from runtime.output import RunWriter, resume_run_writer
 
             restart = getattr(context, "restart_step", None)
             if restart is None:

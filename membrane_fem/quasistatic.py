@@ -19,7 +19,7 @@ import math
 import numpy as np
 from scipy.sparse.linalg import splu
 
-from coupler.errors import InstabilityError
+from runtime.errors import InstabilityError
 
 from .elastic_skfem import SkfemElastic, volume, volume_gradient, volume_hessian
 

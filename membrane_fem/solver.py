@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-from coupler.errors import SPEED_BOUND, InstabilityError
+from runtime.errors import SPEED_BOUND, InstabilityError
 
 from . import diagnostics as diag
 from .bending import bending_forces, bending_forces_numpy
@@ -271,7 +271,7 @@ class Membrane:
 
     def check_forces(self, forces, step: int, bound: float = SPEED_BOUND) -> float:
         """Refuse a membrane that blows up: a non-finite node force, or one with
-        ``|F_p| >= rho bound`` (``rho = 1``; :data:`coupler.errors.SPEED_BOUND`).
+        ``|F_p| >= rho bound`` (``rho = 1``; :data:`runtime.errors.SPEED_BOUND`).
 
         Spread onto the fluid (delta weights summing to 1) such a force accelerates the
         lattice cell of unit mass nearest to the node by up to ``|F_p|`` in one step (Guo

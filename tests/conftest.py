@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from coupler._numba_env import configure_numba_cache
+from runtime.numba_env import configure_numba_cache
 
 configure_numba_cache()
 

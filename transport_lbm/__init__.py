@@ -10,9 +10,9 @@ the wall links), :mod:`~transport_lbm.membrane_bc` (membrane conditions ``link_f
 (:class:`~transport_lbm.solver.TransportSolver`), :mod:`~transport_lbm.stability` (von Neumann
 analysis), :mod:`~transport_lbm.analytic`, :mod:`~transport_lbm.config` /
 :mod:`~transport_lbm.scenes` / ``__main__`` (stand-alone runs), :mod:`~transport_lbm.participant`
-(coupler adapter). The mesh-lattice geometry is :mod:`coupler.geometry`.
+(coupler adapter). The mesh-lattice geometry is :mod:`runtime.geometry`.
 """
 
-from coupler._numba_env import configure_numba_cache
+from runtime.numba_env import configure_numba_cache
 
 configure_numba_cache()

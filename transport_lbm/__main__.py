@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from coupler.errors import CaseError, InstabilityError
+from runtime.errors import CaseError, InstabilityError
 
 
 def _parser():
@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     """Entry point; returns the exit status."""
     args = _parser().parse_args(argv)
     try:
-        from coupler.output import check_output, prepare_run_dir
+        from runtime.output import check_output, prepare_run_dir
         from transport_lbm.config import load_transport_case
 
         case = load_transport_case(args.case)

@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Optional
 
-from coupler.caseio import load_case, require
+from runtime.caseio import load_case, require
 from transport_lbm.boundaries import FACE_KINDS
 from transport_lbm.collision import COLLISIONS
 from transport_lbm.membrane_bc import MEMBRANE_SCHEMES
@@ -171,7 +171,7 @@ class Velocity:
     kind : str
         ``none``, ``uniform`` (``value``), ``shear`` (``u_x = rate (z - z0)``, ``z0`` the box's
         mid-plane unless given) or ``file`` (field ``field`` of frame ``step``, default the last,
-        of a flow output HDF5 file written by coupler.output).
+        of a flow output HDF5 file written by runtime.output).
     value : tuple of 3 float
     rate : float
     z0 : float, optional

@@ -3,7 +3,7 @@
 One stage, ``step`` (coupler.contract): set the advecting velocity ``flow.velocity``, place the
 membrane (``membrane.positions``, ``membrane.permeability`` per triangle, ``membrane.velocities``
 for the moving-wall term; :meth:`transport_lbm.solver.TransportSolver.set_membrane` recomputes
-the inside flags and cut links with :mod:`coupler.geometry` and refills the nodes that changed
+the inside flags and cut links with :mod:`runtime.geometry` and refills the nodes that changed
 side), then one D3Q7 step. In the ``serial`` scheme these are the values of the same step (the
 moved membrane, the new velocity); in ``concurrent`` those of the previous step.
 
@@ -35,9 +35,9 @@ from typing import Optional
 
 import numpy as np
 
-from coupler.caseio import build, require
+from runtime.caseio import build, require
 from coupler.contract import Declaration
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from coupler.participant import Participant
 
 from .config import Boundaries
@@ -149,7 +149,7 @@ class TransportParticipant(Participant):
         self.nsteps = context.nsteps
         self.writer = None
         if c.output_every and context.out_dir is not None:
-            from coupler.output import RunWriter, resume_run_writer
+            from runtime.output import RunWriter, resume_run_writer
 
             if context.restart_step is None:
                 self.writer = RunWriter(context.out_dir, "transport")

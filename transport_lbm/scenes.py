@@ -1,5 +1,5 @@
 """Stand-alone transport scenes: a prescribed velocity and a prescribed membrane drive the solver;
-the driver writes fields, diagnostics, checkpoints and the summary through coupler.output."""
+the driver writes fields, diagnostics, checkpoints and the summary through runtime.output."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from coupler.caseio import as_dict
-from coupler.checkpoint import load_checkpoint, save_checkpoint
-from coupler.errors import CaseError
-from coupler.output import RunWriter, read_lattice, write_resolved_case, write_summary
-from coupler.progress import Progress
+from runtime.caseio import as_dict
+from runtime.checkpoint import load_checkpoint, save_checkpoint
+from runtime.errors import CaseError
+from runtime.output import RunWriter, read_lattice, write_resolved_case, write_summary
+from runtime.progress import Progress
 from transport_lbm.config import TransportCase
 from transport_lbm.meshes import octasphere
 from transport_lbm.solver import TransportSolver

@@ -19,9 +19,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from coupler._numba_env import numba_threads
-from coupler.errors import CaseError, InstabilityError
-from coupler.geometry import mesh_lattice_geometry
+from runtime.numba_env import numba_threads
+from runtime.errors import CaseError, InstabilityError
+from runtime.geometry import mesh_lattice_geometry
 from transport_lbm import fields
 from transport_lbm.boundaries import FACE_KINDS, FACES, fill_halo
 from transport_lbm.collision import COLLISIONS
@@ -287,7 +287,7 @@ class TransportSolver:
     def set_membrane(self, positions, triangles, permeability, velocities=None) -> None:
         """Place (or move) the membrane.
 
-        Computes the inside flags and cut links (:func:`coupler.geometry.mesh_lattice_geometry`),
+        Computes the inside flags and cut links (:func:`runtime.geometry.mesh_lattice_geometry`),
         the diffusivity field, the link-flux coefficients, and refills the nodes that changed side
         since the previous call.
 

@@ -52,7 +52,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 __all__ = ["WallGeometry", "wall_geometry", "bounce_back", "solid_abs_max", "nodes_abs_max",
            "check_wall_offset", "duct_solid", "crossslot_solid"]

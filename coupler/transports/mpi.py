@@ -32,7 +32,7 @@ import numpy as np
 from mpi4py import MPI
 
 from coupler.contract import FIELDS, ContractError
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from coupler.transports.base import Link
 
 __all__ = ["MPILink", "TRANSFERS"]

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from coupler.contract import INIT, ContractError, FIELDS
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from coupler.participant import run_participant
 from coupler.record import Recording
 from coupler.transports.base import Link

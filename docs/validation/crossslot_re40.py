@@ -26,7 +26,7 @@ KEYS = ("membrane.D_xz", "membrane.d_mean", "membrane.d_max", "transport.c_insid
 
 def record(run_dir) -> dict:
     from coupler.groups import time_origin
-    from coupler.output import read_diagnostics
+    from runtime.output import read_diagnostics
 
     run = Path(run_dir)
     d = read_diagnostics(run / "run.h5")

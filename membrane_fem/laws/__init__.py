@@ -21,7 +21,7 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 from . import neohookean, skalak
 

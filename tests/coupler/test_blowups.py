@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from coupler.errors import SPEED_BOUND, InstabilityError
+from runtime.errors import SPEED_BOUND, InstabilityError
 from flow_lbm.participant import FlowParticipant, FlowSection, check_interval
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -173,7 +173,7 @@ def test_blowup_keeps_checkpoint_and_readable_outputs(tmp_path, transport):
     step = int(re.search(r"at step (\d+)", proc.stderr).group(1))
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "failed" and summary["failed_role"] == "membrane", summary
-    from coupler.checkpoint import checkpoint_entry
+    from runtime.checkpoint import checkpoint_entry
 
     saved = {checkpoint_entry(out / "checkpoints", role)["step"] for role in ("flow", "membrane")}
     assert len(saved) == 1 and 0 < min(saved) <= step, saved

@@ -6,8 +6,8 @@ to blow up."""
 import numpy as np
 import pytest
 
-from coupler.errors import CaseError
-from coupler.geometry import inside_flags, inside_flags_box, mesh_box
+from runtime.errors import CaseError
+from runtime.geometry import inside_flags, inside_flags_box, mesh_box
 from flow_lbm.participant import FlowParticipant
 from membrane_fem.mesh import octahedron_sphere
 
@@ -159,7 +159,7 @@ def test_the_background_cache_refuses_a_mismatched_file_and_auto_skips_short_spi
     first = _run_flow(_crossslot(background="on", background_dir=str(tmp_path)))
     folder = tmp_path / first.background["key"]
     # a file saved under this key's folder for other parameters (e.g. an edited cache)
-    from coupler.checkpoint import load_checkpoint, save_checkpoint
+    from runtime.checkpoint import load_checkpoint, save_checkpoint
 
     arrays, meta = load_checkpoint(folder, "flow")
     meta["key"]["tau"] = 0.9

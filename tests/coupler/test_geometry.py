@@ -1,11 +1,11 @@
-"""coupler.geometry: inside flags and cut links of a closed mesh on the lattice."""
+"""runtime.geometry: inside flags and cut links of a closed mesh on the lattice."""
 
 import time
 
 import numpy as np
 import pytest
 
-from coupler.geometry import PERTURBATION, cut_links, inside_flags, mesh_lattice_geometry
+from runtime.geometry import PERTURBATION, cut_links, inside_flags, mesh_lattice_geometry
 from transport_lbm.meshes import octasphere
 
 

@@ -10,7 +10,7 @@ import signal
 import numpy as np
 import pytest
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from coupler.launch import mpiexec, run_processes
 from tests.coupler import runs
 from tests.coupler.h5files import h5_datasets
@@ -99,7 +99,7 @@ def test_kill_and_restart_at_many_random_steps(reference, tmp_path, transport):
 WRITER = """
 import sys
 import numpy as np
-from coupler.output import RunWriter
+from runtime.output import RunWriter
 w = RunWriter(sys.argv[1], "flow", diag_flush_every=3)
 rng = np.random.default_rng(0)
 tri = np.array([[0, 1, 2], [1, 2, 3]])
@@ -123,7 +123,7 @@ def test_writer_killed_at_random_moments_leaves_a_complete_file(tmp_path):
 
     import h5py
 
-    from coupler.output import read_diagnostics, resume_run_writer
+    from runtime.output import read_diagnostics, resume_run_writer
 
     script = tmp_path / "writer.py"
     script.write_text(WRITER)

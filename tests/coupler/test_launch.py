@@ -9,9 +9,9 @@ import pytest
 from coupler import registry
 from coupler.__main__ import main
 from coupler.config import case_from_dict, load_case
-from coupler.errors import CaseError, RunDirError
+from runtime.errors import CaseError, RunDirError
 from coupler.launch import mpi_command, replay_case, run_case
-from coupler.output import read_diagnostics
+from runtime.output import read_diagnostics
 from coupler.toy import ToyFlow
 
 

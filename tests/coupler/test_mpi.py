@@ -9,7 +9,7 @@ import pytest
 
 from coupler.config import load_case
 from coupler.launch import mpiexec, run_case
-from coupler.output import read_diagnostics
+from runtime.output import read_diagnostics
 from coupler.participant import ParticipantFailed
 from tests.coupler.h5files import h5_datasets
 

@@ -7,8 +7,8 @@ import re
 
 import pytest
 
-from coupler import progress
-from coupler.progress import Progress
+from runtime import progress
+from runtime.progress import Progress
 
 
 class Clock:

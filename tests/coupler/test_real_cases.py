@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coupler.caseio import load_toml
+from runtime.caseio import load_toml
 from coupler.config import case_from_dict, load_case
 from coupler.contract import check_declarations
 from coupler.launch import run_case
@@ -71,7 +71,7 @@ def test_demo_runs_and_writes_its_outputs(tmp_path):
 def test_real_solvers_under_mpi_equal_in_process(tmp_path):
     """MPMD (three processes, shared-memory volume fields) gives the in-process numbers
     bitwise for the real flow, membrane and transport."""
-    from coupler.output import read_diagnostics
+    from runtime.output import read_diagnostics
 
     lines = ["[coupling]", "steps = 8", "record_every = 0", "plots = false",
              "[flow]", 'scene = "shear"', "shape = [16, 12, 16]", "shear_rate = 2e-3",

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from coupler.config import case_from_dict
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from coupler.record import Recorder
 from coupler.registry import create
 from coupler.transports.inprocess import run_inprocess
@@ -128,7 +128,7 @@ def test_viscosity_contrast_sets_tau_inside():
     flow = ps[0]
     tau_in = 0.5 + 5.0 * 0.3
     inside = flow.inside
-    from coupler.geometry import inside_flags
+    from runtime.geometry import inside_flags
 
     np.testing.assert_array_equal(inside, inside_flags(flow.x, flow.triangles, SHAPE))
     assert 60 < inside.sum() < 4 / 3 * np.pi * 27

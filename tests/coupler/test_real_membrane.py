@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from coupler.config import case_from_dict
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from coupler.record import Recorder
 from coupler.registry import create
 from coupler.transports.inprocess import run_inprocess

@@ -4,7 +4,7 @@ import h5py
 import numpy as np
 import pytest
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from coupler.record import Recorder, Recording
 from coupler.toy import ToyFlow, ToyMembrane, ToyTransport
 from coupler.transports.inprocess import run_inprocess

@@ -12,12 +12,12 @@ import pytest
 
 from coupler import registry
 from coupler.__main__ import main
-from coupler.checkpoint import load_checkpoint, read_manifest, save_checkpoint
+from runtime.checkpoint import load_checkpoint, read_manifest, save_checkpoint
 from coupler.config import case_from_dict, load_case
 from coupler.contract import Declaration
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from coupler.launch import mpiexec, run_case
-from coupler.output import read_diagnostics
+from runtime.output import read_diagnostics
 from coupler.participant import Participant, ParticipantFailed, Result
 from coupler.restart import save_coupled
 from tests.coupler.h5files import h5_datasets

@@ -19,7 +19,7 @@ import pytest
 
 from coupler.__main__ import main
 from coupler.config import case_from_dict, load_case
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from coupler.groups import (CrossSlotGroups, expand_case, faxen_speed_ratio, groups_from_sections,
                             membrane_stability, time_origin)
 
@@ -303,7 +303,7 @@ def test_tiny_coupled_run_writes_groups_and_lattice_values(tmp_path):
 
 def test_time_origin_from_the_diagnostics(tmp_path):
     """t = 0 where the leading edge cx + a1/2 crosses x = -l, interpolated between rows."""
-    from coupler.output import RunWriter
+    from runtime.output import RunWriter
 
     target = 50.0
     (tmp_path / "case.resolved.json").write_text(json.dumps({"extra": {"case": {"lattice": {

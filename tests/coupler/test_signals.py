@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from coupler.launch import mpiexec, run_processes
 from tests.coupler import runs
 from tests.coupler.h5files import h5_datasets

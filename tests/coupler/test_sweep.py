@@ -18,9 +18,9 @@ import pytest
 
 from coupler.__main__ import main
 from coupler.config import load_case
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from coupler.launch import run_case
-from coupler.output import read_diagnostics
+from runtime.output import read_diagnostics
 from coupler.sweep import dump_toml, parse_values, plan_sweep, point_name
 from tests.coupler.h5files import h5_datasets
 

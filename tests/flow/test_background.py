@@ -11,7 +11,7 @@ import json
 import numpy as np
 import pytest
 
-from coupler.output import prepare_run_dir
+from runtime.output import prepare_run_dir
 from flow_lbm import background
 from flow_lbm.config import build_flow_case
 from flow_lbm.scenes import build_scene, run_scene
@@ -27,7 +27,7 @@ def _case(cache, **scene):
 
 
 def _run(case, out):
-    from coupler.output import read_diagnostics
+    from runtime.output import read_diagnostics
 
     scene = build_scene(case)
     res = run_scene(scene, prepare_run_dir(out), progress=False)
@@ -83,7 +83,7 @@ def test_key_mismatch_is_refused(first, tmp_path, capsys):
     case = _case(tmp_path)
     solver = build_scene(case).solver
     key = background.flow_key(case)
-    from coupler.checkpoint import save_checkpoint
+    from runtime.checkpoint import save_checkpoint
 
     st = solver.state_arrays()
     wrong = dict(key, tau=key["tau"] + 0.01)
@@ -114,7 +114,7 @@ def test_key_ignores_run_and_threads_but_not_flow_parameters(tmp_path):
 
 
 def test_default_dir_and_validation(tmp_path):
-    from coupler.errors import CaseError
+    from runtime.errors import CaseError
 
     c = build_flow_case({"scene": {"type": "crossslot", "resolution": 6, "re": 10.0},
                          "run": {"steps": 5}})

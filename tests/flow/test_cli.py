@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coupler.output import read_diagnostics, read_lattice
+from runtime.output import read_diagnostics, read_lattice
 
 ROOT = Path(__file__).resolve().parents[2]
 

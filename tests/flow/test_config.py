@@ -5,7 +5,7 @@ import warnings
 
 import pytest
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from flow_lbm import units
 from flow_lbm.config import (Collision, Drive, SceneType, build_flow_case, accuracy_warnings)
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from coupler.errors import InstabilityError
+from runtime.errors import InstabilityError
 from flow_lbm.boundaries import Inlet, Outlet
 from flow_lbm.geometry import box_sdf, duct, links_from_sdf, planes_sdf, union_sdf
 from flow_lbm.kernels.reference import ReferenceSolver

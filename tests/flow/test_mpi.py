@@ -246,7 +246,7 @@ class _FakeComm:
 
 
 def test_solver_class_picks_storage_and_decomposition():
-    from coupler.errors import CaseError
+    from runtime.errors import CaseError
     from flow_lbm.parallel import solver_class
     from flow_lbm.solver import FlowSolver
     from flow_lbm.sparse import SparseFlowSolver

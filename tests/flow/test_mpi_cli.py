@@ -16,8 +16,8 @@ import h5py
 import numpy as np
 import pytest
 
-from coupler.checkpoint import load_checkpoint
-from coupler.output import read_diagnostics
+from runtime.checkpoint import load_checkpoint
+from runtime.output import read_diagnostics
 from flow_lbm.__main__ import main
 
 MPIEXEC = Path(sys.executable).with_name("mpiexec")

@@ -148,7 +148,7 @@ def test_cli_storage_sparse_equals_dense_and_restarts(tmp_path):
     sparse checkpoint restarts sparse (bitwise) and is refused by a dense restart."""
     import h5py
 
-    from coupler.output import read_diagnostics
+    from runtime.output import read_diagnostics
     from flow_lbm.__main__ import main
 
     case = tmp_path / "case.toml"

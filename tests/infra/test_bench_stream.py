@@ -48,7 +48,7 @@ def test_thread_probe_records_what_the_step_ran_with(stream):
     finally:
         probe.close()
         numba.set_num_threads(saved)
-    assert transport_solver.numba_threads.__module__ == "coupler._numba_env"
+    assert transport_solver.numba_threads.__module__ == "runtime.numba_env"
 
 
 def test_pattern_bytes_and_planes(stream):

@@ -5,8 +5,8 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from coupler.caseio import as_dict, build, load_toml, require
-from coupler.errors import CaseError
+from runtime.caseio import as_dict, build, load_toml, require
+from runtime.errors import CaseError
 
 
 class Collision(enum.Enum):
@@ -89,7 +89,7 @@ def test_non_finite_numbers_are_refused(value):
 
 
 def test_take_checks_an_adapter_key_and_removes_it():
-    from coupler.caseio import take
+    from runtime.caseio import take
 
     table = {"output_every": 3.0, "G_s": 1.0}
     assert take(table, "output_every", int, 0, "membrane") == 3 and table == {"G_s": 1.0}

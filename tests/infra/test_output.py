@@ -7,9 +7,9 @@ import h5py
 import numpy as np
 import pytest
 
-from coupler.checkpoint import load_checkpoint, save_checkpoint
-from coupler.errors import CaseError, RunDirError
-from coupler.output import (RunWriter, check_output, prepare_run_dir, read_diagnostics, read_lattice,
+from runtime.checkpoint import load_checkpoint, save_checkpoint
+from runtime.errors import CaseError, RunDirError
+from runtime.output import (RunWriter, check_output, prepare_run_dir, read_diagnostics, read_lattice,
                             write_summary)
 
 

@@ -68,7 +68,7 @@ def test_neohookean_young_modulus_is_3G():
 
 
 def test_unknown_law():
-    from coupler.errors import CaseError
+    from runtime.errors import CaseError
 
     with pytest.raises(CaseError, match="registered"):
         get_law("mooney")

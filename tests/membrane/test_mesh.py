@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from membrane_fem.mesh import check_closed_oriented, edges_of, icosahedron_sphere, octahedron_sphere, read_mesh
 
 

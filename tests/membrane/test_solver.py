@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from coupler.caseio import build
-from coupler.errors import CaseError
+from runtime.caseio import build
+from runtime.errors import CaseError
 from membrane_fem.config import MembraneConfig
 from membrane_fem.diagnostics import area, centroid, taylor_xz, volume
 from membrane_fem.laws import get_law

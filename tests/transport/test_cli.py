@@ -6,7 +6,7 @@ import h5py
 import numpy as np
 import pytest
 
-from coupler.output import read_diagnostics, read_lattice
+from runtime.output import read_diagnostics, read_lattice
 from transport_lbm.__main__ import main
 
 CASE = """
@@ -96,7 +96,7 @@ def test_bad_case_names_key(tmp_path, capsys):
 
 def test_velocity_and_membrane_from_files(tmp_path):
     """A flow output file (velocity field) and a membrane output file (mesh frames)."""
-    from coupler.output import RunWriter
+    from runtime.output import RunWriter
     from transport_lbm.meshes import octasphere
 
     u = np.zeros((3, 20, 18, 18))

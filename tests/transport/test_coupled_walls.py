@@ -65,7 +65,7 @@ def test_closed_crossslot_with_flow_conserves_solute_to_round_off():
 def test_walls_off_halfway_are_refused():
     """Refused when the transport is built from the case (before any output), and by the
     transport of any flow that writes flow.wall_offset != 0.5 at initialization."""
-    from coupler.errors import CaseError
+    from runtime.errors import CaseError
     from coupler.participant import ParticipantFailed
     from transport_lbm.participant import TransportParticipant
 
@@ -100,7 +100,7 @@ def test_crossslot_transport_restart_is_bitwise(tmp_path):
     once-fields; the largest solute-in-solid value seen is carried over)."""
     from coupler.config import load_case
     from coupler.launch import run_case
-    from coupler.output import read_lattice
+    from runtime.output import read_lattice
 
     path = tmp_path / "case.toml"
     faces = "\n".join(f"{k} = {{ kind = \"{v['kind']}\"" + (f", value = {v['value']}" if "value" in v

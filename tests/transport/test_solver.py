@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from coupler.errors import CaseError, InstabilityError
+from runtime.errors import CaseError, InstabilityError
 from transport_lbm.meshes import octasphere
 from transport_lbm.solver import TransportSolver, tau_from_diffusivity
 

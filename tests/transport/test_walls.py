@@ -5,7 +5,7 @@ the openings, and the stand-alone case's geometry and sphere checks."""
 import numpy as np
 import pytest
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 from transport_lbm.solver import TransportSolver
 from transport_lbm.walls import crossslot_solid, duct_solid, wall_geometry
 

@@ -28,7 +28,7 @@ import pytest
 from coupler.config import case_from_dict
 from coupler.groups import time_origin
 from coupler.launch import run_case
-from coupler.output import read_diagnostics
+from runtime.output import read_diagnostics
 
 ROOT = Path(__file__).resolve().parents[2]
 CASE_FILE = ROOT / "cases" / "paper" / "re0.4.toml"

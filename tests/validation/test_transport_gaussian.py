@@ -7,7 +7,7 @@ Recorded figures: docs/validation/transport_gaussian.md.
 import numpy as np
 import pytest
 
-from coupler.errors import InstabilityError
+from runtime.errors import InstabilityError
 from transport_lbm.analytic import gaussian_pulse
 from transport_lbm.solver import TransportSolver
 from transport_lbm.stability import spectral_radius

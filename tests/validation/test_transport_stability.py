@@ -9,7 +9,7 @@ so these tests write the velocity array directly on purpose.
 import numpy as np
 import pytest
 
-from coupler.errors import InstabilityError
+from runtime.errors import InstabilityError
 from transport_lbm.solver import TransportSolver
 from transport_lbm.stability import spectral_radius
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 __all__ = ["save_checkpoint", "load_checkpoint", "has_checkpoint", "checkpoint_entry",
            "read_manifest", "write_manifest", "locked", "sha256"]

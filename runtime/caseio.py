@@ -2,7 +2,7 @@
 
 A case file is a TOML document. :func:`build` turns the parsed dictionary into a
 tree of frozen dataclasses, refusing unknown keys, missing required keys and
-values of the wrong type with a :class:`~coupler.errors.CaseError` that names
+values of the wrong type with a :class:`~runtime.errors.CaseError` that names
 the key by its dotted path (``flow.tau``). Range checks live in each class's
 ``__post_init__`` and use :func:`require` so their errors name the key too.
 
@@ -25,7 +25,7 @@ import typing
 from pathlib import Path
 from typing import Any
 
-from coupler.errors import CaseError
+from runtime.errors import CaseError
 
 __all__ = ["load_toml", "build", "require", "as_dict", "load_case", "convert", "take"]
 

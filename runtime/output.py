@@ -26,8 +26,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from coupler.caseio import as_dict
-from coupler.errors import CaseError, RunDirError
+from runtime.caseio import as_dict
+from runtime.errors import CaseError, RunDirError
 
 __all__ = ["check_run_dir", "check_output", "prepare_run_dir", "RunWriter", "resume_run_writer",
            "recover_output", "read_lattice", "read_diagnostics", "write_summary",
@@ -65,7 +65,7 @@ def check_output(path, participant: str, force: bool = False, restart: bool = Fa
     RunDirError
         See :func:`check_run_dir`.
     """
-    from coupler.checkpoint import has_checkpoint
+    from runtime.checkpoint import has_checkpoint
 
     path = Path(path)
     if not restart:
