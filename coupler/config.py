@@ -31,8 +31,10 @@ from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
 
-from runtime.caseio import build, load_toml, require
 from coupler.contract import ROLES, Scheme
+from coupler.groups import expand_case, is_groups_case
+from coupler.participant import default_threads
+from runtime.caseio import build, load_toml, require
 from runtime.errors import CaseError
 
 __all__ = ["CouplingConfig", "Threads", "Solvers", "CoupledCase", "load_case", "case_from_dict",
@@ -181,8 +183,6 @@ class CoupledCase:
 
     def threads(self) -> dict:
         """``{role: threads}``: explicit counts, the rest share the cores (flow first)."""
-        from coupler.participant import default_threads
-
         cores = self.coupling.cores or default_threads()
         fixed = {r: getattr(self.coupling.threads, r) for r in self.roles
                  if getattr(self.coupling.threads, r) > 0}
@@ -230,8 +230,6 @@ def case_from_dict(data: dict, path: str = "", steps: int | None = None) -> Coup
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise CaseError(f"{unknown[0]}: unknown table (allowed: {', '.join(sorted(allowed))})")
-    from coupler.groups import expand_case, is_groups_case
-
     if is_groups_case(data):
         data = expand_case(data)
     coupling = dict(data.get("coupling") or {})

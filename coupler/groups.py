@@ -38,13 +38,23 @@ stiff for that estimate, a cell that does not fit the arm or the cross-section.
 
 from __future__ import annotations
 
+import json
 import math
+import warnings
 from dataclasses import asdict, dataclass
 from functools import lru_cache
+from pathlib import Path
 from typing import Optional
 
+import numpy as np
+
+from flow_lbm.crossslot import MAX_CELL_RE, min_stable_resolution
+from flow_lbm.ib import KERNELS, phi
+from flow_lbm.units import CS, MACH_LIMIT, SQUARE_DUCT_PEAK_RATIO, AccuracyWarning, lattice_units
+from membrane_fem.mesh import edges_of, octahedron_sphere
 from runtime.caseio import build, require
 from runtime.errors import CaseError
+from runtime.output import read_diagnostics
 
 __all__ = ["CrossSlotGroups", "TAU_LIMIT", "EDGE_RANGE", "STABILITY_LIMIT", "MAXWELL_MIN_STEPS",
            "MAXWELL_ACCURACY", "resolve", "expand_case", "groups_from_sections", "membrane_stability",
@@ -202,8 +212,6 @@ def faxen_speed_ratio(a_over_l: float) -> float:
     :func:`flow_lbm.units.duct_body_force`): ``u_s / U = 2.09626 - (a/l)^2 / 0.843462``. Wall
     hindrance and deformation are neglected (both slow the cell a little more).
     """
-    from flow_lbm.units import SQUARE_DUCT_PEAK_RATIO
-
     return SQUARE_DUCT_PEAK_RATIO - a_over_l ** 2 / _DUCT_FAXEN
 
 
@@ -211,10 +219,6 @@ def faxen_speed_ratio(a_over_l: float) -> float:
 def _unit_edge(refinement: int) -> float:
     """Mean edge of the octahedron sphere mesh of radius 1
     (:func:`membrane_fem.mesh.octahedron_sphere`)."""
-    import numpy as np
-
-    from membrane_fem.mesh import edges_of, octahedron_sphere
-
     x, t = octahedron_sphere(refinement)
     e = edges_of(t)
     return float(np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1).mean())
@@ -248,10 +252,6 @@ def _kernel_transfer(kernel: str, points: int = 256):
     smoothing of the sheet's Stokes response across it); ``m = sum_j phi_j^2`` (3/8 for
     peskin4), the inverse of the fluid mass per area that one step's force accelerates.
     """
-    import numpy as np
-
-    from flow_lbm.ib import KERNELS, phi
-
     w = KERNELS[kernel].width
     k = np.linspace(math.pi / points, math.pi, points)
     r = np.linspace(-0.5 * w, 0.5 * w, 801)
@@ -298,8 +298,6 @@ def membrane_stability(*, G_s, C, k_c, mu_in, mu_out, edge, G_1=0.0, K_1=0.0, rh
         ``viscous`` at that ``k``, ``k``, ``stiffness`` ``S(k)`` and ``bending_bound`` (whether
         bending gives ``S`` there).
     """
-    import numpy as np
-
     k, T, N, m = _kernel_transfer(kernel)
     h = max(edge, 1.0)
     sel = k <= math.pi / h + 1e-12
@@ -356,11 +354,6 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
     CaseError
         The refusals of the module docstring, naming the key.
     """
-    import warnings
-
-    from flow_lbm.ib import KERNELS
-    from flow_lbm.units import CS, MACH_LIMIT, SQUARE_DUCT_PEAK_RATIO, lattice_units
-
     tkey = g.time_key
     n = g.nodes_across
     W = float(n)  # n - 1 + 2 * wall_offset, wall_offset = 1/2
@@ -389,8 +382,6 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
                else f"raise mach (needs tau_out >= {need:.4g}) or nodes_across")
         raise CaseError(f"{tkey}: {which} relaxation time {low:.5f} is below {lim} for the "
                         f"{collision} collision (Re = {g.re:g}, {n} across, U = {u:.4g}); {fix}")
-    from flow_lbm.crossslot import MAX_CELL_RE, min_stable_resolution
-
     require(g.re / W <= MAX_CELL_RE * (1 + 1e-12), "case.nodes_across",
             f"{n} across is too coarse for Re = {g.re:g}: the cell Reynolds number U/nu = Re/W = "
             f"{g.re / W:.3g} exceeds {MAX_CELL_RE}, where the cross-slot is known to blow up; "
@@ -456,8 +447,6 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
                 f"{STABILITY_LIMIT:g}); use "
                 f"maxwell_time >= {t_min / steps_per_t:.4g} (or 0: automatic)")
         if t_m / steps_per_t > MAXWELL_ACCURACY:
-            from flow_lbm.units import AccuracyWarning
-
             # at fixed groups t_M U/l falls with U: a lower mach (or tau) shortens it
             warnings.warn(
                 f"case.maxwell_time: t_M U/l = {t_m / steps_per_t:.3g} > {MAXWELL_ACCURACY:g}: "
@@ -696,13 +685,6 @@ def time_origin(run_dir) -> dict:
         ``estimate`` (the converter's ``t0_step``), ``steps_per_t`` (``l / U``), so that
         ``t U / l = (time - t0) / steps_per_t``, and ``from`` (which leading edge was used).
     """
-    import json
-    from pathlib import Path
-
-    import numpy as np
-
-    from runtime.output import read_diagnostics
-
     run = Path(run_dir)
     res = json.loads((run / "case.resolved.json").read_text())["extra"]["case"]
     diag = read_diagnostics(run / "run.h5")

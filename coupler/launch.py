@@ -35,24 +35,37 @@ time series ``DIR/run.h5`` (group ``diagnostics/``, names ``<role>.<quantity>``)
 
 from __future__ import annotations
 
+import argparse
+import ctypes
+import faulthandler
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
 import threading
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
 
-from coupler.config import CoupledCase, TransportKind
+from coupler.config import CoupledCase, TransportKind, load_case
 from coupler.contract import check_declarations
+from coupler.participant import Interrupted, ParticipantFailed, RunInterrupted, RunTimeout, \
+    StopRequested, describe_exception, require_checkpointing, run_participant
+from coupler.record import Recorder, Recording
+from coupler.registry import create
+from coupler.restart import CHECKPOINTS, PENDING, check_restart, prepare_restart
+from coupler.transports.inprocess import run_inprocess
+from coupler.transports.replay import run_replay
+from runtime.checkpoint import LOCK, read_manifest
 from runtime.errors import CaseError, InstabilityError
-from runtime.output import RunWriter, check_run_dir, prepare_run_dir, write_resolved_case, \
-    write_summary
-from coupler.participant import ParticipantFailed, RunInterrupted, RunTimeout, StopRequested
+from runtime.output import RunWriter, check_run_dir, prepare_run_dir, recover_output, \
+    write_resolved_case, write_summary
+from runtime.progress import Progress
 
 __all__ = ["run_case", "replay_case", "mpiexec", "mpi_command", "participant_env", "finish_run",
            "coupled_main", "worker_main", "RunTimeout", "RunInterrupted", "run_processes",
@@ -125,8 +138,6 @@ def mpi_command(case: CoupledCase, out_dir, transfer: str | None = None,
 
 
 def _recorders(case: CoupledCase, out_dir):
-    from coupler.record import Recorder
-
     k = case.coupling.record_every
     if not k or out_dir is None:
         return {}
@@ -172,9 +183,6 @@ def run_case(case: CoupledCase, out_dir, *, transport: str | None = None, force:
     RunTimeout
         The watchdog fired.
     """
-    from coupler.registry import create
-    from coupler.restart import check_restart, prepare_restart, require_checkpointing
-
     kind = TransportKind(transport or case.coupling.transport)
     if restart:
         check_restart(case, out_dir, force)
@@ -238,9 +246,6 @@ def _startup_text(case, restart: bool) -> str:
 
 def _checkpoint_step(out: Path, roles) -> int | None:
     """The step of the last complete set of checkpoints in ``out``, or None."""
-    from runtime.checkpoint import read_manifest
-    from coupler.restart import CHECKPOINTS
-
     entries = read_manifest(out / CHECKPOINTS)
     steps = {entries.get(r, {}).get("step") for r in roles}
     return steps.pop() if len(steps) == 1 and None not in steps else None
@@ -248,8 +253,6 @@ def _checkpoint_step(out: Path, roles) -> int | None:
 
 def _clean_after_stop(out: Path) -> None:
     """Leave only complete files: each output's spare copy and empty crash reports removed."""
-    from runtime.output import recover_output
-
     names = {p.name[1:-len(".h5.spare")] for p in out.glob(".*.h5.spare")}
     names |= {p.name[1:-len(".h5.prev")] for p in out.glob(".*.h5.prev")}
     for name in sorted(names):
@@ -266,9 +269,6 @@ def _clean_after_stop(out: Path) -> None:
 def clean_checkpoints(out) -> None:
     """Remove the lock file and an empty ``.pending`` folder of ``out/checkpoints`` (call it
     when no participant runs any more)."""
-    from runtime.checkpoint import LOCK
-    from coupler.restart import CHECKPOINTS, PENDING
-
     ckpt = Path(out) / CHECKPOINTS
     (ckpt / LOCK).unlink(missing_ok=True)
     try:
@@ -307,9 +307,6 @@ def _failed(out: Path, case, exc: ParticipantFailed, info: dict) -> None:
 
 
 def _run_inprocess(case, participants, out, progress, limit, restart=False):
-    from runtime.progress import Progress
-    from coupler.transports.inprocess import run_inprocess
-
     n = case.coupling.steps
     first = _checkpoint_step(out, case.roles) if restart else 0
     bar = Progress(n, "coupled run", enabled=progress, start=first or 0)
@@ -432,8 +429,6 @@ def _describe_report(r: dict) -> str:
 def _pdeathsig():  # pragma: no cover - runs in the child between fork and exec
     """mpiexec gets SIGKILL when the launcher dies, however it dies (Linux)."""
     try:
-        import ctypes
-
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
@@ -469,8 +464,6 @@ def _relay(stream, chunks: list, bad: list, echo: bool) -> None:
     """Keep mpiexec's output (and pass it on to stderr when ``echo``, without the banner it
     prints when a process dies: the launcher says it in one line); note in ``bad`` the pid
     that banner names."""
-    import re
-
     for line in iter(stream.readline, b""):
         chunks.append(line)
         m = re.search(rb"PID (\d+) RUNNING AT", line)
@@ -587,8 +580,6 @@ def _reached(out: Path) -> int | None:
 
 
 def _read_json(path):
-    import json
-
     return json.loads(Path(path).read_text())
 
 
@@ -629,6 +620,7 @@ def _watch_launcher(out: Path):
     pid = int(os.environ.get(LAUNCHER_PID, "0") or 0)
     if pid <= 0:
         return
+    # the MPI transport imported on use: it initialises MPI (0.1 s), not wanted in serial runs
     from coupler.transports.mpi import STOP_REQUESTED
 
     def watch():
@@ -650,15 +642,10 @@ def worker_main(role: str, case_path, out_dir, steps: int | None = None,
     checked the folder, :func:`run_case`).  Started by the launcher, it reports its
     state in ``.participant.<role>.json`` and exits when the launcher has gone.
     """
+    # MPI imported on use: its import initialises MPI (0.1 s), not wanted in serial runs
     from mpi4py import MPI
 
-    from coupler.config import load_case
-    from coupler.participant import Interrupted, describe_exception, run_participant
-    from runtime.progress import Progress
-    from coupler.registry import create
     from coupler.transports.mpi import MPILink
-
-    import faulthandler
 
     out = Path(out_dir)
     world = MPI.COMM_WORLD
@@ -710,8 +697,6 @@ def worker_main(role: str, case_path, out_dir, steps: int | None = None,
             time.sleep(1.0)
     except BaseException as exc:
         msg = describe_exception(exc)
-        import traceback
-
         detail = "".join(traceback.format_exception(exc))
         try:
             # write then rename: another participant's Abort may kill this process
@@ -784,7 +769,7 @@ def finish_run(out_dir, case: CoupledCase, results, info: dict) -> dict:
 
 def plot_diagnostics(out_dir, time_, series: dict) -> list:
     """``plots/<role>.png``: one panel per diagnostic against time; returns the files."""
-    try:
+    try:  # matplotlib: an optional dependency (extra "plot"), 0.8 s for pyplot
         import matplotlib
 
         matplotlib.use("Agg")
@@ -820,10 +805,6 @@ def replay_case(case: CoupledCase, role: str, recording, out_dir, *, verify: str
     The summary's ``replay_max_difference`` gives, per field the participant writes,
     the largest difference from the recording (0.0: bitwise equal).
     """
-    from coupler.record import Recording
-    from coupler.registry import create
-    from coupler.transports.replay import run_replay
-
     if role not in case.roles:
         raise CaseError(f"--role {role}: the case has no [{role}] section")
     check_run_dir(out_dir, force)
@@ -859,8 +840,6 @@ def coupled_main(role: str, argv=None) -> int:
     argv : list of str, optional
         ``CASE --out DIR [--steps N] [--transfer auto|shared|messages] [--restart]``.
     """
-    import argparse
-
     p = argparse.ArgumentParser(prog=f"coupled {role}")
     p.add_argument("case")
     p.add_argument("--out", required=True)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import abc
 import os
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -33,10 +34,13 @@ import numpy as np
 
 from coupler.contract import INIT, ContractError, Declaration, Plan, Scheme, check_array, \
     check_declarations
+from coupler.restart import CHECKPOINTS, inflight_fields, inflight_receivers, init_receivers, \
+    load_restart, save_coupled
 from runtime.errors import CaseError
 
 __all__ = ["Participant", "Context", "Result", "run_participant", "apply_threads", "Aborted",
-           "Interrupted", "ParticipantFailed", "RunTimeout", "RunInterrupted", "StopRequested"]
+           "Interrupted", "ParticipantFailed", "RunTimeout", "RunInterrupted", "StopRequested",
+           "supports_checkpoint", "require_checkpointing"]
 
 
 class Aborted(RuntimeError):
@@ -243,6 +247,28 @@ class Result:
     first_step: int = 0
 
 
+def supports_checkpoint(participant) -> bool:
+    """Whether ``participant`` implements ``checkpoint_state`` and ``restore_state``."""
+    cls = type(participant)
+    return all(callable(getattr(cls, m, None)) and getattr(cls, m) is not getattr(Participant, m)
+               for m in ("checkpoint_state", "restore_state"))
+
+
+def require_checkpointing(participants, why: str = "coupling.checkpoint_every") -> None:
+    """Refuse participants that cannot be checkpointed.
+
+    Raises
+    ------
+    CaseError
+        Naming ``why`` and the first role without the methods.
+    """
+    for p in participants:
+        if not supports_checkpoint(p):
+            raise CaseError(f"{why}: participant {p.role!r} ({type(p).__name__}) has no "
+                            "checkpoint_state/restore_state, so the run cannot be checkpointed "
+                            "(set coupling.checkpoint_every = 0)")
+
+
 def apply_threads(threads: int) -> None:
     """Give the calling thread ``threads`` numba threads (when numba is loaded).
 
@@ -318,8 +344,6 @@ def run_participant(participant: Participant, link, nsteps: int, scheme=Scheme.S
     t_start = time.perf_counter()
     restored = None
     if checkpoint_every or restart:
-        from coupler.restart import load_restart, require_checkpointing
-
         why = "--restart" if restart else "coupling.checkpoint_every"
         require_checkpointing([participant], why)
         if checkpoint_every and out_dir is None:
@@ -380,8 +404,6 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
     timings["initialize"] = time.perf_counter() - t0
     apply_threads(threads)  # numba may have been imported by initialize
     result = Result(role=role, first_step=first)
-    if restored is not None:
-        from coupler.restart import inflight_receivers, init_receivers
     t0 = time.perf_counter()
     for name, array in init_out.items():
         # a restart sends them only to the readers that read them inside initialize
@@ -399,8 +421,6 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
         result.steps = list(restored.steps)
         result.diagnostics = {k: list(v) for k, v in restored.diagnostics.items()}
     if every:
-        from coupler.restart import CHECKPOINTS, inflight_fields, save_coupled
-
         inflight = set(inflight_fields(plan, role))
         kept = {}
         timings["checkpoint"] = 0.0
@@ -476,8 +496,6 @@ def _stop(participant, role, plan, done, first, every, out_dir, last, result):
     unchanged since (the participant has not run again)."""
     saved = False
     if every and done > first and done % every:
-        from coupler.restart import CHECKPOINTS, save_coupled
-
         save_coupled(Path(out_dir) / CHECKPOINTS, role, plan.roles, done, participant,
                      {n: np.array(a, copy=True) for n, a in last.items()}, result,
                      plan.scheme.value)
@@ -502,8 +520,6 @@ class StopRequested(BaseException):
     ``KeyboardInterrupt``, not an ``Exception``)."""
 
     def __init__(self, signum: int):
-        import signal
-
         self.signum = int(signum)
         self.name = signal.Signals(signum).name
         super().__init__(self.name)

@@ -34,49 +34,28 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from coupler.contract import INIT
+from runtime.caseio import as_dict
 from runtime.checkpoint import checkpoint_entry, load_checkpoint, locked, read_manifest, \
     save_checkpoint, write_manifest
-from coupler.contract import INIT
 from runtime.errors import CaseError
+from runtime.output import _json_default, _readable, check_output
 
-__all__ = ["CHECKPOINTS", "supports_checkpoint", "require_checkpointing", "inflight_fields",
-           "init_receivers", "inflight_receivers", "save_coupled", "Restored", "load_restart",
-           "check_restart", "prepare_restart"]
+__all__ = ["CHECKPOINTS", "inflight_fields", "init_receivers", "inflight_receivers",
+           "save_coupled", "Restored", "load_restart", "case_change", "check_restart",
+           "prepare_restart"]
 
 CHECKPOINTS = "checkpoints"
 """Folder of the checkpoints inside the run folder."""
 
 PENDING = ".pending"
 """Sub-folder of the checkpoints of a step not yet written by every participant."""
-
-
-def supports_checkpoint(participant) -> bool:
-    """Whether ``participant`` implements ``checkpoint_state`` and ``restore_state``."""
-    from coupler.participant import Participant
-
-    cls = type(participant)
-    return all(callable(getattr(cls, m, None)) and getattr(cls, m) is not getattr(Participant, m)
-               for m in ("checkpoint_state", "restore_state"))
-
-
-def require_checkpointing(participants, why: str = "coupling.checkpoint_every") -> None:
-    """Refuse participants that cannot be checkpointed.
-
-    Raises
-    ------
-    CaseError
-        Naming ``why`` and the first role without the methods.
-    """
-    for p in participants:
-        if not supports_checkpoint(p):
-            raise CaseError(f"{why}: participant {p.role!r} ({type(p).__name__}) has no "
-                            "checkpoint_state/restore_state, so the run cannot be checkpointed "
-                            "(set coupling.checkpoint_every = 0)")
 
 
 def inflight_fields(plan, role: str) -> tuple:
@@ -242,9 +221,6 @@ def case_change(old: dict, case) -> tuple | None:
     """The first key (other than ``coupling.steps`` and the case's path) in which ``case``
     differs from a resolved case ``old`` (``case.resolved.json``), as ``(dotted key, old value,
     new value)`` ("(absent)" for a missing key); None when they are the same."""
-    from runtime.caseio import as_dict
-    from runtime.output import _json_default
-
     new = json.loads(json.dumps(as_dict(case), default=_json_default))
     for tree in (old, new):
         tree.pop("path", None)
@@ -276,8 +252,6 @@ def check_restart(case, out_dir, force: bool = False) -> int:
         checkpoints at different steps (roles and steps named); a damaged checkpoint;
         ``coupling.steps`` before the checkpoint.
     """
-    from runtime.output import check_output
-
     out = Path(out_dir)
     for role in case.roles:
         check_output(out, role, force=force, restart=True)
@@ -323,10 +297,6 @@ def _set_aside_broken_recordings(folder: Path) -> None:
     """A recording (``record_every``) is one HDF5 file kept open by its writer, so a kill can
     leave it unreadable: keep it as ``.<role>.h5.broken`` (reported on stderr) and let the
     restarted run record afresh from its first step."""
-    import sys
-
-    from runtime.output import _readable
-
     for p in sorted(folder.glob("*.h5")) if folder.is_dir() else ():
         if not _readable(p):
             os.replace(p, p.with_name(f".{p.name}.broken"))

@@ -55,6 +55,7 @@ summaries.
 from __future__ import annotations
 
 import csv
+import ctypes
 import itertools
 import json
 import math
@@ -68,7 +69,16 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
+from coupler.config import case_from_dict
+from coupler.contract import check_declarations
+from coupler.launch import _checkpoint_step, mpiexec
+from coupler.registry import create
+from coupler.restart import case_change, check_restart
+from runtime.caseio import load_toml
 from runtime.errors import CaseError
+from runtime.output import _write_atomically, read_diagnostics
 
 __all__ = ["Point", "Sweep", "parse_values", "dump_toml", "point_name", "plan_sweep",
            "run_sweep", "sweep_main", "point_state", "read_outputs", "write_results"]
@@ -264,8 +274,6 @@ def point_state(run_dir: Path, steps: int) -> tuple:
     """``(state, detail)`` of a point's run folder for a case of ``steps`` steps:
     ``"empty"``, ``"completed"``, ``"continue"`` (checkpoints to restart from),
     ``"failed"`` or ``"stale"`` (something there, nothing to continue from)."""
-    from coupler.launch import _checkpoint_step
-
     if not run_dir.is_dir() or not any(run_dir.iterdir()):
         return "empty", None
     summary = _read_json(run_dir / "summary.json") or {}
@@ -285,8 +293,6 @@ def point_state(run_dir: Path, steps: int) -> tuple:
 def _changed_key(case, run_dir: Path) -> str | None:
     """The first case key (other than ``coupling.steps``) in which ``case`` differs from the
     run recorded in ``run_dir``, as ``"key (was .., now ..)"``; None if the same."""
-    from coupler.restart import case_change
-
     old = _read_json(run_dir / "case.resolved.json")
     changed = None if old is None else case_change(old, case)
     if changed is None:
@@ -337,12 +343,6 @@ def plan_sweep(base, vary: dict, out, *, jobs: int = 0, transport: str | None = 
         participant refuses (with the point's name), an existing sweep folder without
         ``restart``, a point whose recorded case differs, two points with one folder name.
     """
-    from coupler.config import case_from_dict
-    from coupler.contract import check_declarations
-    from coupler.launch import mpiexec
-    from coupler.registry import create
-    from coupler.restart import check_restart
-
     if not vary:
         raise CaseError("sweep.vary: no key to vary (give --set KEY=V1,V2,...)")
     for key, values in vary.items():
@@ -354,8 +354,6 @@ def plan_sweep(base, vary: dict, out, *, jobs: int = 0, transport: str | None = 
     if isinstance(base, dict):
         base_data = base
     else:
-        from runtime.caseio import load_toml
-
         base_data = load_toml(base)
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -422,8 +420,6 @@ def plan_sweep(base, vary: dict, out, *, jobs: int = 0, transport: str | None = 
 
 
 def _checkpoint_ok(case, run_dir: Path) -> bool:
-    from coupler.restart import check_restart
-
     try:
         check_restart(case, run_dir)
         return True
@@ -439,8 +435,6 @@ def _now() -> str:
 def _child_setup(cores):
     def setup():  # pragma: no cover - runs in the child between fork and exec
         try:
-            import ctypes
-
             ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
         except (OSError, AttributeError):
             pass
@@ -469,8 +463,6 @@ def _load_point_record(p: Point) -> None:
 
 
 def _save_point_record(p: Point) -> None:
-    from runtime.output import _write_atomically
-
     _write_atomically(p.folder / "point.json", json.dumps(
         {"name": p.name, "values": p.values, "status": p.status, "runs": p.runs},
         indent=2) + "\n")
@@ -629,10 +621,6 @@ def _scalar(v) -> bool:
 
 def read_outputs(run_dir: Path, outputs=None) -> dict:
     """``{output: value}`` of a completed run folder (see the module's description)."""
-    import numpy as np
-
-    from runtime.output import read_diagnostics
-
     summary = _read_json(run_dir / "summary.json") or {}
     h5 = run_dir / "run.h5"
     series = read_diagnostics(h5) if h5.is_file() else {}
@@ -705,7 +693,7 @@ def write_results(sweep: Sweep, plots: bool = True) -> Path:
 def plot_results(sweep: Sweep, rows: list, outputs: list) -> list:
     """``plots/<output>.png``: each output against the first varied key, one curve per
     combination of the others (completed points only)."""
-    try:
+    try:  # matplotlib: an optional dependency (extra "plot"), 0.8 s for pyplot
         import matplotlib
 
         matplotlib.use("Agg")
@@ -750,8 +738,6 @@ def load_sweep_file(path) -> dict:
     CaseError
         No ``[sweep]`` table, no ``base``, an unknown key, a ``vary`` that is no table.
     """
-    from runtime.caseio import load_toml
-
     data = load_toml(path)
     table = data.get("sweep")
     if not isinstance(table, dict):
@@ -772,8 +758,6 @@ def load_sweep_file(path) -> dict:
 
 def sweep_main(args, echo=print) -> int:
     """``cellflow sweep`` (see the module's description); returns the exit status."""
-    from runtime.caseio import load_toml
-
     data = load_toml(args.case)
     if "sweep" in data:
         spec = load_sweep_file(args.case)

@@ -27,6 +27,7 @@ import h5py
 import numpy as np
 
 from runtime.caseio import as_dict
+from runtime.checkpoint import has_checkpoint
 from runtime.errors import CaseError, RunDirError
 
 __all__ = ["check_run_dir", "check_output", "prepare_run_dir", "RunWriter", "resume_run_writer",
@@ -65,8 +66,6 @@ def check_output(path, participant: str, force: bool = False, restart: bool = Fa
     RunDirError
         See :func:`check_run_dir`.
     """
-    from runtime.checkpoint import has_checkpoint
-
     path = Path(path)
     if not restart:
         return check_run_dir(path, force)
