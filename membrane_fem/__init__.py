@@ -20,6 +20,8 @@ Forces returned by :meth:`Membrane.forces` are the forces ON THE FLUID, -dE/dx.
 The public names below are imported lazily (importing the package loads no numba kernel).
 """
 
+import importlib
+
 from runtime.numba_env import configure_numba_cache
 
 configure_numba_cache()
@@ -36,7 +38,5 @@ __all__ = sorted(_LAZY)
 
 def __getattr__(name):
     if name in _LAZY:
-        import importlib
-
         return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

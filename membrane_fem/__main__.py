@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 
 import numpy as np
 
@@ -44,6 +45,7 @@ def _frame_writer(writer):
 
 def run_case(case, out_dir) -> dict:
     """Run a validated :class:`membrane_fem.config.MembraneCase` into a prepared folder."""
+    # imported on use: scikit-fem (0.5 s), after the case has been validated
     from runtime.output import RunWriter, write_resolved_case, write_summary
 
     from .scenes import run_inflation, run_kinematics, run_viscous
@@ -54,8 +56,6 @@ def run_case(case, out_dir) -> dict:
     prm = sc.params()
     mcfg = case.membrane
     if sc.kind == "inflation" and mcfg.backend != "skfem":
-        from dataclasses import replace
-
         mcfg = replace(mcfg, backend="skfem")  # the Newton solve needs the tangent matrix
     m = Membrane.from_config(mcfg)
     if sc.kind == "inflation" and m.k_c > 0.0:
@@ -90,6 +90,8 @@ def main(argv=None) -> int:
     """Entry point; returns the exit status."""
     args = _parser().parse_args(argv)
     try:
+        # imported after the arguments are parsed: the case's modules load numba and h5py
+        # (0.5 s), the scenes scikit-fem (0.5 s more); --help answers in 0.3 s
         from runtime.caseio import load_case
         from runtime.output import check_run_dir, prepare_run_dir
 

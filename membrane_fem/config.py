@@ -13,6 +13,7 @@ from typing import Optional
 from runtime.caseio import require
 
 from .laws import LAWS
+from .mesh import read_mesh
 
 __all__ = ["MeshConfig", "BendingConfig", "ViscosityConfig", "DamageConfig", "MembraneConfig",
            "InflationScene", "KinematicsScene", "ViscousScene", "SceneConfig", "MembraneCase"]
@@ -310,6 +311,4 @@ class MembraneCase:
                 "sphere's bending force vanishes anyway)")
         mc = self.membrane.mesh
         if mc.kind == "file":
-            from .mesh import read_mesh
-
             read_mesh(mc.file, "membrane.mesh.file", mc.scale, mc.center)

@@ -189,7 +189,7 @@ def read_mesh(path, where: str = "mesh.file", scale: float = 1.0, center=None):
     -------
     positions (N, 3) float64, triangles (M, 3) int64 (checked by :func:`check_closed_oriented`).
     """
-    import meshio
+    import meshio  # imported on use: 0.11 s, and only a mesh file needs it
 
     p = Path(path)
     if not p.is_file():

@@ -48,11 +48,16 @@ from typing import Optional
 
 import numpy as np
 
-from runtime.caseio import build, require, take
 from coupler.contract import Declaration
 from coupler.participant import Participant
+from flow_lbm.participant import FlowSection
+from runtime.caseio import build, require, take
+from runtime.output import RunWriter, resume_run_writer
 
 from .config import MembraneConfig
+from .diagnostics import volume
+from .mesh import read_mesh
+from .solver import Membrane
 
 __all__ = ["MembraneParticipant", "inertia_ellipsoid"]
 
@@ -124,8 +129,6 @@ class MembraneParticipant(Participant):
         mc = self.cfg.mesh
         if mc.kind != "file":
             return np.asarray(mc.center, dtype=float), float(mc.radius)
-        from .mesh import read_mesh
-
         x, _ = read_mesh(mc.file, "membrane.mesh.file", mc.scale, mc.center)
         c = x.mean(axis=0)
         return c, float(np.sqrt(((x - c) ** 2).sum(axis=1)).max())
@@ -134,8 +137,6 @@ class MembraneParticipant(Participant):
         """Refuse, before the run, a cell whose centre is not in the project flow's fluid or
         that does not fit between its walls (:meth:`flow_lbm.participant.FlowSection.
         sphere_clearance`): it would fail at step 0 or leave the lattice."""
-        from flow_lbm.participant import FlowSection
-
         flow = build(FlowSection, dict(flow_table), "flow")
         center, radius = self._extent()
         clearance, what = flow.sphere_clearance(center)
@@ -153,8 +154,6 @@ class MembraneParticipant(Participant):
             return 4 * 4**mc.refinement + 2, 8 * 4**mc.refinement
         if mc.kind == "icosahedron":
             return 10 * 4**mc.refinement + 2, 20 * 4**mc.refinement
-        from .mesh import read_mesh
-
         x, t = read_mesh(mc.file, "membrane.mesh.file", mc.scale, mc.center)
         return len(x), len(t)
 
@@ -168,8 +167,6 @@ class MembraneParticipant(Participant):
         }, reads={"membrane.velocities": True})
 
     def initialize(self, context, inputs):
-        from .solver import Membrane
-
         self.membrane = m = Membrane.from_config(self.cfg)
         if self.initial_damage is not None:
             m.d[:] = float(self.initial_damage)
@@ -182,8 +179,6 @@ class MembraneParticipant(Participant):
         self.writer = None
         self._vel = np.zeros_like(m.positions)
         if self.output_every and getattr(context, "out_dir", None) is not None:
-            from runtime.output import RunWriter, resume_run_writer
-
             restart = getattr(context, "restart_step", None)
             if restart is None:
                 self.writer = RunWriter(context.out_dir, "membrane")
@@ -230,8 +225,6 @@ class MembraneParticipant(Participant):
             d = {k: float(v) for k, v in self.membrane.diagnostics().items()}
             d.update(inertia_ellipsoid(self.membrane.positions, self.membrane.triangles))
             if self.volume0 is None:
-                from .diagnostics import volume
-
                 self.volume0 = volume(self.membrane.reference_positions, self.membrane.triangles)
             d["volume_change"] = d["volume"] / self.volume0 - 1.0
             fd = self.first_damage or (-1, 0.0, 0.0, 0.0)

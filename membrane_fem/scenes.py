@@ -18,7 +18,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
+from .diagnostics import area, volume
 from .quasistatic import VolumeControlledInflation
+from .viscosity import green_strain, update_coefficients, viscous_update
 
 __all__ = ["run_inflation", "analytic_inflation", "velocity_gradient", "analytic_invariants",
            "run_kinematics", "run_viscous", "kelvin_voigt", "standard_linear_solid"]
@@ -174,8 +176,6 @@ def standard_linear_solid(t, eps_load, K, K1, t_M, mode):
 
 def _scaling_residual(m, X, c, lam, pressure, V0, Ev_start, coef, lam_old):
     """dE/dlambda - p dV/dlambda in the uniform-scaling mode, branch advanced from lam_old to lam."""
-    from .viscosity import viscous_update
-
     x = c + lam * (X - c)
     m.Ev[:] = Ev_start
     viscous_update(c + lam_old * (X - c), x, m.triangles, m.ref.Dm_inv, m.Ev, *coef)
@@ -201,9 +201,6 @@ def run_viscous(membrane, mode, pressure, t_end, dt, output_every=0, frame=None)
     """Creep / recovery of the uniform-dilatation mode x = c + lambda (X - c), massless: each step
     solves dE/dlambda = p dV/dlambda with the branch state advanced exactly over the step
     (exact update for a strain linear over the step, solved together with lambda)."""
-    from .diagnostics import area, volume
-    from .viscosity import green_strain
-
     m = membrane
     X = m.reference_positions
     c = X.mean(axis=0)
@@ -212,8 +209,6 @@ def run_viscous(membrane, mode, pressure, t_end, dt, output_every=0, frame=None)
     law = m.law
     K_s = law.equibiaxial_tension(1.0 + 1e-7) / ((1.0 + 1e-7) ** 2 - 1.0)  # small-strain area modulus
     eps_load = 3.0 * pressure * V0 / (4.0 * A0 * K_s)  # T = 2 K_s eps balances p R / 2
-    from .viscosity import update_coefficients
-
     coef = update_coefficients(dt, m.maxwell_time)
     if mode == "creep":
         lam = 1.0

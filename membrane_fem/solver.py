@@ -142,6 +142,7 @@ class Membrane:
         self.energies = {}
         self._skfem = None
         if backend == "skfem":
+            # scikit-fem imported on use: 0.5 s, and the per-step (numba) backend never needs it
             from .elastic_skfem import SkfemElastic
 
             self._skfem = SkfemElastic(self.reference_positions, self.triangles, law)

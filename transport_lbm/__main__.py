@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 
 from runtime.errors import CaseError, InstabilityError
 
@@ -28,14 +29,14 @@ def main(argv=None) -> int:
     """Entry point; returns the exit status."""
     args = _parser().parse_args(argv)
     try:
+        # imported after the arguments are parsed: the case's modules load numba (1.1 s), and
+        # --help answers in 0.02 s
         from runtime.output import check_output, prepare_run_dir
         from transport_lbm.config import load_transport_case
 
         case = load_transport_case(args.case)
         check_output(args.out, "transport", force=args.force, restart=args.restart)
         from transport_lbm.scenes import build_scene, run_scene
-
-        import warnings
 
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", RuntimeWarning)

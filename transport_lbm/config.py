@@ -21,6 +21,7 @@ from runtime.caseio import load_case, require
 from transport_lbm.boundaries import FACE_KINDS
 from transport_lbm.collision import COLLISIONS
 from transport_lbm.membrane_bc import MEMBRANE_SCHEMES
+from transport_lbm.walls import crossslot_solid, duct_solid
 
 __all__ = ["Face", "Boundaries", "Lattice", "Transport", "Initial", "Velocity", "Membrane", "Run",
            "Geometry", "TransportCase", "load_transport_case"]
@@ -298,8 +299,6 @@ class Geometry:
 
     def solid(self, shape):
         """Solid flags (nx, ny, nz) bool, or None for ``none``."""
-        from transport_lbm.walls import crossslot_solid, duct_solid
-
         if self.kind == "duct":
             return duct_solid(shape, self.wall)
         if self.kind == "crossslot":

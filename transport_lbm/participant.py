@@ -35,12 +35,15 @@ from typing import Optional
 
 import numpy as np
 
-from runtime.caseio import build, require
 from coupler.contract import Declaration
-from runtime.errors import CaseError
 from coupler.participant import Participant
+from runtime.caseio import build, require
+from runtime.errors import CaseError
+from runtime.output import RunWriter, resume_run_writer
 
 from .config import Boundaries
+from .solver import TransportSolver
+from .walls import check_wall_offset
 
 __all__ = ["TransportParticipant", "TransportSection"]
 
@@ -103,8 +106,6 @@ class TransportParticipant(Participant):
         if isinstance(flow, dict) and isinstance(flow.get("wall_offset"), (int, float)):
             # the refusal of initialize (from the flow's flow.wall_offset), made here too so
             # that it comes before anything is created or deleted
-            from .walls import check_wall_offset
-
             check_wall_offset(flow["wall_offset"])
         self.solver = None
         self.timings = {"geometry": 0.0, "step": 0.0}
@@ -117,10 +118,6 @@ class TransportParticipant(Participant):
             "membrane.velocities": False})
 
     def initialize(self, context, inputs):
-        from .solver import TransportSolver
-
-        from .walls import check_wall_offset
-
         c = self.cfg
         shape = tuple(context.plan.shapes["flow.velocity"][1:])
         solid = None
@@ -149,8 +146,6 @@ class TransportParticipant(Participant):
         self.nsteps = context.nsteps
         self.writer = None
         if c.output_every and context.out_dir is not None:
-            from runtime.output import RunWriter, resume_run_writer
-
             if context.restart_step is None:
                 self.writer = RunWriter(context.out_dir, "transport")
                 self._write()

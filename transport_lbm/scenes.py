@@ -18,7 +18,8 @@ from runtime.output import RunWriter, read_lattice, write_resolved_case, write_s
 from runtime.progress import Progress
 from transport_lbm.config import TransportCase
 from transport_lbm.meshes import octasphere
-from transport_lbm.solver import TransportSolver
+from transport_lbm.solver import TransportSolver, tau_from_diffusivity
+from transport_lbm.stability import spectral_radius
 
 __all__ = ["Scene", "build_scene", "run_scene", "prescribed_velocity", "MembraneSource"]
 
@@ -144,9 +145,6 @@ def build_scene(case: TransportCase) -> Scene:
 def _warn_if_unstable(case: TransportCase, umax: float) -> None:
     """Warn when the linear stability analysis (:mod:`transport_lbm.stability`) says the
     collision scheme amplifies some mode at the smallest tau and the largest speed of the case."""
-    from transport_lbm.solver import tau_from_diffusivity
-    from transport_lbm.stability import spectral_radius
-
     t = case.transport
     d = min(t.diffusivity, t.diffusivity_inside or t.diffusivity)
     tau = tau_from_diffusivity(d)
