@@ -120,11 +120,14 @@ def test_storage_is_smaller_on_the_crossslot():
 
 
 def test_generated_kernels_are_up_to_date():
-    from flow_lbm.sparse_kernels import _generate
+    """The module a sparse kernel is imported from (build area) holds what the generator writes."""
+    import inspect
 
-    path = Path(_generate.__file__).with_name("_bulk.py")
-    assert path.read_text() == _generate.generate(), \
-        "run: python -m flow_lbm.sparse_kernels._generate"
+    from flow_lbm.sparse_kernels import _generate, sparse_bulk_kernel
+
+    key = ("even", "trt", "field", "scalar", "f64")
+    path = Path(inspect.getfile(sparse_bulk_kernel(*key).py_func))
+    assert path.read_text() == _generate.module_source(*key)[1]
 
 
 CLI_CASE = """
