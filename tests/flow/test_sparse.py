@@ -55,6 +55,7 @@ def test_sparse_equals_dense(name):
     assert np.abs(dense.velocity()).max() > 1e-3  # the flow is not trivially at rest
 
 
+@pytest.mark.slow  # compiles the float32 kernels of both storages for this test alone
 def test_sparse_equals_dense_float32():
     dense, sparse = _pair(SCENES["crossslot"], precision="float32")
     dense.step(21)

@@ -1,7 +1,7 @@
 """The fused velocity output of the bulk kernels (``FlowSolver.step(n, velocity_out=...)``).
 
 For the generated variants (collision x force mode x tau mode x dtype, even and odd steps;
-five in the default suite, all 24 with ``-m slow``):
+four in the default suite, all 24 with ``-m slow``):
 the array written during the step equals ``FlowSolver.velocity()`` taken just before the
 step (to round-off; the kernel computes the same sums in another order), is zero at solid
 nodes, and the populations after the step are bitwise those of a step without the output.
@@ -36,8 +36,7 @@ def _solver(rng, collision, force, tau_mode, dtype):
 #: Each collision, force mode, tau mode and dtype at least once (the kernels each cost
 #: seconds to compile on a cold cache); the whole product is the slow test below.
 DEFAULT = [("bgk", "none", "scalar", "f64"), ("trt", "field", "scalar", "f64"),
-           ("trt", "field", "field", "f64"), ("trt", "uniform", "scalar", "f32"),
-           ("bgk", "field", "field", "f32")]
+           ("trt", "field", "field", "f64"), ("bgk", "uniform", "field", "f32")]
 ALL = [(c, f, t, d) for c in ("bgk", "trt") for f in ("none", "uniform", "field")
        for t in ("scalar", "field") for d in ("f64", "f32")]
 

@@ -5,7 +5,7 @@ The link-flux scheme is conservative by construction and is held to the issue's 
 < 1e-6 over 1e4 steps at P = 0, total drift < 1e-4 with P > 0). The gradient scheme
 (Zhang & Misbah's reconstruction) is not conservative; its tests bound the measured
 non-conservation (leak 5.1e-4, drift 3.8e-2) so that a regression shows, and record that it misses
-the goals.
+the goals. The gradient scheme's two tests (1e4 steps each) are ``slow``: it is not the default.
 """
 
 import numpy as np
@@ -48,6 +48,7 @@ def test_impermeable_link_flux_does_not_leak(collision):
     assert abs(s.total_solute() - s.solute_inside()) < 1e-9 * inside0
 
 
+@pytest.mark.slow
 def test_impermeable_gradient_scheme_leak_is_bounded():
     """Gradient scheme, P = 0, 1e4 steps: nothing reaches the outside (< 1e-9), but the inside
     solute is not conserved while it has gradients at the membrane (the rebuilt population carries
@@ -80,6 +81,7 @@ def test_permeable_link_flux_conserves_total():
     assert left < 0.5
 
 
+@pytest.mark.slow
 def test_permeable_gradient_scheme_drift_is_bounded():
     """Same case, gradient scheme: drift measured 3.79e-2 (about 4.5 % of the solute that crossed:
     the two sides evaluate the flux at the same link midpoint from different extrapolated fields,
