@@ -80,8 +80,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Entry point of ``python -m coupler`` and ``cellflow``; returns the exit status."""
     args = _parser().parse_args(argv)
-    # the subcommands' modules imported on use: coupler.launch loads numba and h5py (0.65 s of
-    # imports), coupler.participant h5py (0.2 s); --help, contract and a bad case answer at once
+    # the subcommands' modules imported on use: coupler.launch takes 1.2 s to import (numba,
+    # h5py, the solvers' units), coupler.participant 0.3 s; --help answers in 0.01 s
     if args.command == "participant":
         from coupler.launch import worker_main
 

@@ -769,7 +769,7 @@ def finish_run(out_dir, case: CoupledCase, results, info: dict) -> dict:
 
 def plot_diagnostics(out_dir, time_, series: dict) -> list:
     """``plots/<role>.png``: one panel per diagnostic against time; returns the files."""
-    try:  # matplotlib: an optional dependency (extra "plot"), 0.8 s for pyplot
+    try:  # matplotlib: an optional dependency (extra "plot"), 0.7 s for pyplot
         import matplotlib
 
         matplotlib.use("Agg")

@@ -693,7 +693,7 @@ def write_results(sweep: Sweep, plots: bool = True) -> Path:
 def plot_results(sweep: Sweep, rows: list, outputs: list) -> list:
     """``plots/<output>.png``: each output against the first varied key, one curve per
     combination of the others (completed points only)."""
-    try:  # matplotlib: an optional dependency (extra "plot"), 0.8 s for pyplot
+    try:  # matplotlib: an optional dependency (extra "plot"), 0.7 s for pyplot
         import matplotlib
 
         matplotlib.use("Agg")

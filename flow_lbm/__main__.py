@@ -18,6 +18,8 @@ import warnings
 
 from runtime.errors import CaseError, InstabilityError
 
+from flow_lbm.units import AccuracyWarning
+
 
 def _parser():
     p = argparse.ArgumentParser(prog="python -m flow_lbm", description=__doc__.splitlines()[0])
@@ -37,12 +39,12 @@ def _parser():
 def main(argv=None) -> int:
     """Entry point; returns the exit status."""
     args = _parser().parse_args(argv)
+    # imported after the arguments are parsed, so that --help answers in 0.05 s: the case and
+    # output modules take 0.5 s to import, the solvers (numba, the kernels) 0.65 s more
     from flow_lbm.parallel import launched_comm
 
     comm = launched_comm()  # several ranks (mpiexec -n K python -m mpi4py -m flow_lbm): MPI slabs
     rank = 0 if comm is None else comm.Get_rank()
-    from flow_lbm.units import AccuracyWarning
-
     try:
         from runtime.output import check_output, prepare_run_dir
         from flow_lbm.config import load_flow_case

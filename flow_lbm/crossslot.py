@@ -28,8 +28,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flow_lbm.boundaries import Inlet, Outlet
 from flow_lbm.geometry import (BoundaryLinks, box_sdf, duct_quadrature_weights, links_from_sdf,
                                square_duct_profile, union_sdf)
+from flow_lbm.ib import interpolate
 from flow_lbm.units import SQUARE_DUCT_Q_COEFF
 
 __all__ = ["CrossSlot", "crossslot", "Opening", "MAX_CELL_RE", "min_stable_resolution"]
@@ -101,8 +103,6 @@ class Opening:
         rho_outlets)``). ``kind="pressure"``: :class:`flow_lbm.boundaries.Outlet` at
         ``density``.
         """
-        from flow_lbm.boundaries import Inlet, Outlet
-
         side = "low" if self.side < 0 else "high"
         if kind == "pressure":
             return Outlet(self.axis, side, density)
@@ -277,8 +277,6 @@ class CrossSlot:
 
     def center_speed(self, u: np.ndarray) -> float:
         """Speed at the centre of the cross over ``U`` (trilinear interpolation)."""
-        from flow_lbm.ib import interpolate
-
         p = np.array([self.center], dtype=np.float64)
         v = interpolate(np.ascontiguousarray(u, dtype=np.float64), p, kernel="linear2",
                         periodic=(False, False, False))

@@ -1042,9 +1042,9 @@ class Support:
             raise ValueError("periodic must give three flags (x, y, z)")
         self.periodic = per
         if mask is None:
-            self._mask, self._use = _NO_MASK, False
+            self._fluid, self._use = _NO_MASK, False
         else:
-            self._mask, self._use = np.ascontiguousarray(np.asarray(mask), dtype=np.uint8), True
+            self._fluid, self._use = np.ascontiguousarray(np.asarray(mask), dtype=np.uint8), True
         self._full = None  # usable-support-box flags (:func:`_full_boxes`), from the 2nd update on
         self._updates = 0
         self.shape = None
@@ -1080,8 +1080,8 @@ class Support:
         if points.dtype != np.float64 or not points.flags.c_contiguous:
             points = np.ascontiguousarray(points, dtype=np.float64)
         shape = tuple(int(n) for n in shape)
-        if self._use and self._mask.shape != shape:
-            raise ValueError(f"mask shape {self._mask.shape} differs from the lattice {shape}")
+        if self._use and self._fluid.shape != shape:
+            raise ValueError(f"mask shape {self._fluid.shape} differs from the lattice {shape}")
         k = self.kernel
         n = points.shape[0]
         nx, ny = shape[0], shape[1]
@@ -1105,11 +1105,11 @@ class Support:
         if self._use and self._full is None and self._updates > 0:
             # reused (a coupled run): one look-up per point instead of width^3 from now on
             self._full = np.empty(shape, np.uint8)
-            _full_boxes(self._mask, k.width, self._full)
+            _full_boxes(self._fluid, k.width, self._full)
         self._updates += 1
         full = _NO_MASK if self._full is None else self._full
         nbad, first = _support_fill(self._xs, k.code, k.width, shape[0], shape[1], shape[2], per[0], per[1],
-                                    per[2], self._mask, self._use, full, self._full is not None, self.mode,
+                                    per[2], self._fluid, self._use, full, self._full is not None, self.mode,
                                     self.order, self.start, self.ncolour, get_num_threads(), self.i0,
                                     self.w, self.norm, self.inside)
         _check_bad(nbad, first, points, what)
@@ -1145,7 +1145,7 @@ class Support:
             raise ValueError("out must be a C-contiguous float64 array of shape (N, 3)")
         per = self.periodic
         _interpolate_pre(u, out, self.i0, self.w, self.norm, self.inside, self.kernel.width,
-                         per[0], per[1], per[2], self._mask, self._use, self.order, self.start,
+                         per[0], per[1], per[2], self._fluid, self._use, self.order, self.start,
                          self.ncolour, get_num_threads())
         return out
 
@@ -1176,7 +1176,7 @@ class Support:
         if not field.flags.c_contiguous or field.dtype not in (np.float64, np.float32):
             target = np.ascontiguousarray(field, dtype=np.float64)  # rare: a copy (allocates)
         _spread_pre(forces, target, self.i0, self.w, self.norm, self.inside, self.kernel.width,
-                    per[0], per[1], per[2], self._mask, self._use, self.order, self.start, self.ncolour,
+                    per[0], per[1], per[2], self._fluid, self._use, self.order, self.start, self.ncolour,
                     get_num_threads())
         if target is not field:
             field[...] = target

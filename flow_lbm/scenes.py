@@ -27,12 +27,20 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 from runtime.caseio import as_dict
+from runtime.checkpoint import load_checkpoint, save_checkpoint
 from runtime.errors import CaseError, InstabilityError
+from runtime.output import RunWriter, read_lattice, write_resolved_case, write_summary
+from runtime.progress import Progress
 
+from flow_lbm import background, parallel
+from flow_lbm.boundaries import Inlet, Outlet
 from flow_lbm.config import Drive, FlowCase, OutletModel, Precision, SceneType, WallModel
+from flow_lbm.crossslot import crossslot
+from flow_lbm.geometry import duct
 
 __all__ = ["Scene", "build_scene", "run_scene", "RunResult"]
 
@@ -111,11 +119,8 @@ def build_scene(case: FlowCase, storage: str | None = None, comm=None) -> Scene:
     ``comm``: an MPI communicator with several ranks gives the slab-decomposed
     :class:`flow_lbm.parallel.DistributedFlowSolver` (see :func:`flow_lbm.parallel.solver_class`).
     """
-    from flow_lbm.geometry import duct
-    from flow_lbm.parallel import solver_class
-
     # dense, sparse (storage) or MPI slabs (comm with several ranks): flow_lbm.parallel
-    FlowSolver = solver_class(case, storage, comm)
+    FlowSolver = parallel.solver_class(case, storage, comm)
 
     s, f, lat = case.scene, case.flow, case.lattice
     dtype = np.float64 if f.precision is Precision.FLOAT64 else np.float32
@@ -139,8 +144,6 @@ def build_scene(case: FlowCase, storage: str | None = None, comm=None) -> Scene:
             solver = FlowSolver(d.shape, lat.tau, solid=d.solid, boundary_links=d.links,
                                 periodic=d.periodic, body_force=(G, 0.0, 0.0), **common)
             return Scene(case, solver, lat.u_mean * lat.width ** 2, d, {"body_force": G})
-        from flow_lbm.boundaries import Inlet, Outlet
-
         d = duct(n, s.duct_length, offset, periodic_x=False, halfway=halfway)
         G = lat.body_force()
         prof = d.profile(G, lat.nu)
@@ -157,8 +160,6 @@ def build_scene(case: FlowCase, storage: str | None = None, comm=None) -> Scene:
         solver.initialize(1.0, u0)
         return Scene(case, solver, lat.u_mean * lat.width ** 2, d, {"body_force": G})
     if s.type is SceneType.CROSSSLOT:
-        from flow_lbm.crossslot import crossslot
-
         cs = crossslot(s.resolution, s.arm_length, lat.u_mean, offset, halfway=halfway)
         kind = s.the_outlet.value
         # velocity outlets: mass flux at all four openings; pressure outlets: inlet velocity
@@ -228,15 +229,9 @@ def run_scene(scene: Scene, out_dir, restart: bool = False, progress: bool = Tru
     CaseError
         ``restart`` without a checkpoint, or with a different case.
     """
-    from runtime.checkpoint import load_checkpoint, save_checkpoint
-    from runtime.output import RunWriter, write_resolved_case, write_summary
-    from runtime.progress import Progress
-
     out = Path(out_dir)
-    from flow_lbm.parallel import NullWriter, is_root
-
     case, solver, r = scene.case, scene.solver, scene.case.run
-    root = is_root(solver)  # an MPI run: every rank steps, rank 0 writes
+    root = parallel.is_root(solver)  # an MPI run: every rank steps, rank 0 writes
     ckdir = out / "checkpoints"
     h5name = "flow"
     u = np.zeros((3,) + solver.shape)
@@ -267,10 +262,8 @@ def run_scene(scene: Scene, out_dir, restart: bool = False, progress: bool = Tru
         write_resolved_case(out, case)
     bg = {"status": "off"}
     if r.background == "auto" and not restart:
-        from flow_lbm import background
-
         bg = background.lookup(case, solver, quiet=not (progress and root))
-    writer = RunWriter(out, h5name) if root else NullWriter()
+    writer = RunWriter(out, h5name) if root else parallel.NullWriter()
     if old_h5 is not None:
         _copy_until(old_h5, writer, step0)
         old_h5.unlink()
@@ -338,8 +331,6 @@ def run_scene(scene: Scene, out_dir, restart: bool = False, progress: bool = Tru
         prog.close()
     wall = time.perf_counter() - t_wall0
     if r.background == "auto" and steady and bg["status"] != "loaded":
-        from flow_lbm import background
-
         if root:
             bg = background.save(case, solver, step, residual, quiet=not progress)
         else:
@@ -392,10 +383,6 @@ def _checkpoint(save, ckdir, solver, step, u_prev, have_prev, residual, case):
 
 def _copy_until(old_h5, writer, step0):
     """Copy the field frames and diagnostics rows of an interrupted run up to ``step0``."""
-    import h5py
-
-    from runtime.output import read_lattice
-
     with h5py.File(old_h5, "r") as f:
         frames = sorted(int(s) for s in f["fields"]) if "fields" in f else []
         diag = {k: v[...] for k, v in f["diagnostics"].items()} if "diagnostics" in f else {}

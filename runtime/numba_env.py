@@ -28,7 +28,7 @@ def numba_threads(n):
     """Run the block with ``min(n, NUMBA_NUM_THREADS)`` numba threads in the calling thread
     (``n`` None: unchanged) and give the caller back its own count afterwards, so a solver's
     thread setting does not leak into its caller (e.g. another in-process participant)."""
-    # numba imported on use: 0.39 s, and at this module's import it would read its settings
+    # numba imported on use: 0.3 s, and at this module's import it would read its settings
     # before configure_numba_cache (run by every package's __init__) sets NUMBA_CACHE_DIR
     import numba
 
