@@ -31,6 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
+from runtime.checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
+from runtime.errors import CaseError
+
+from flow_lbm.config import SceneType, WallModel
+
 __all__ = ["FORMAT", "flow_key", "key_hash", "cache_dir", "lookup", "save", "BackgroundResult"]
 
 #: Format version in every key: bump it when the saved state's meaning changes.
@@ -51,8 +56,6 @@ def flow_key(case) -> dict:
     dict
         Sorted-key-stable dictionary (module docstring for what is in it and why).
     """
-    from flow_lbm.config import SceneType, WallModel
-
     s, f, lat = case.scene, case.flow, case.lattice
     halfway = s.wall_model is WallModel.HALFWAY
     key = {
@@ -117,9 +120,6 @@ def lookup(case, solver, quiet=False) -> BackgroundResult:
         for this key) or "refused" (a file under this hash whose key, format, shape or
         dtype does not match, or that fails its manifest check; nothing loaded).
     """
-    from runtime.checkpoint import has_checkpoint, load_checkpoint
-    from runtime.errors import CaseError
-
     key = flow_key(case)
     h = key_hash(key)
     where = cache_dir(case) / h
@@ -181,8 +181,6 @@ def save(case, solver, steps: int, residual: float, quiet=False) -> BackgroundRe
     BackgroundResult
         ``status`` "saved".
     """
-    from runtime.checkpoint import save_checkpoint
-
     key = flow_key(case)
     h = key_hash(key)
     where = cache_dir(case) / h
