@@ -76,7 +76,7 @@ def main(argv=None):
             fn(x)
             if r >= 2:
                 times[name].append(time.perf_counter() - t0)
-        if not np.array_equal(s._tau_field, ref._tau_field):
+        if not np.array_equal(s.tau_field, ref.tau_field):
             raise AssertionError(f"round {r}: the box update differs from the full computation")
     res = {"quick": args.quick, "resolution": n, "lattice_shape": list(shape),
            "lattice_nodes": int(np.prod(shape)), "membrane_nodes": int(x0.shape[0]),

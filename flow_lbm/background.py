@@ -124,7 +124,7 @@ def lookup(case, solver, quiet=False) -> BackgroundResult:
     h = key_hash(key)
     where = cache_dir(case) / h
     res = BackgroundResult(hash=h, path=str(where))
-    if not hasattr(solver, "_buf"):
+    if not hasattr(solver, "state_layout"):
         res.update(status="off", message=f"background cache: not supported for {type(solver).__name__}; "
                                          "spinning up")
         _say(res["message"], quiet)
@@ -148,7 +148,7 @@ def lookup(case, solver, quiet=False) -> BackgroundResult:
         why = f"its key differs in {', '.join(diff)}"
     elif meta.get("solver", type(solver).__name__) != type(solver).__name__:
         why = f"it was saved by {meta.get('solver')}, not {type(solver).__name__} (population layout)"
-    elif pop is None or pop.shape != solver._buf.shape or pop.dtype != solver._buf.dtype:
+    elif pop is None or (pop.shape, pop.dtype) != solver.state_layout():
         why = "its populations do not match this lattice (shape/dtype)"
     if why:
         res.update(status="refused", message=f"cached background flow {where} refused: {why}; spinning up")
@@ -184,7 +184,7 @@ def save(case, solver, steps: int, residual: float, quiet=False) -> BackgroundRe
     key = flow_key(case)
     h = key_hash(key)
     where = cache_dir(case) / h
-    if not hasattr(solver, "_buf"):
+    if not hasattr(solver, "state_layout"):
         return BackgroundResult(status="off", hash=h, path=str(where),
                                 message=f"background cache: not supported for {type(solver).__name__}")
     st = solver.state_arrays()

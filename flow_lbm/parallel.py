@@ -40,34 +40,54 @@ solver's own periodic ghost handling (which runs over the full padded x extent, 
 corner ghosts come out right in either order). Not supported: z periodic together with wall
 links or inlets/outlets (the solver's z touch-up entries are not translated to slabs).
 
+Storage: each slab is dense (:class:`SlabSolver`) or sparse (:class:`SparseSlabSolver`,
+``storage="sparse"``: the positions beyond its x faces that its fluid links to are halo slots
+and play the ghost planes' role). The sparse messages carry the positions the sender stores on
+its sent plane and the receiver on its receiving plane, as index lists into the population
+buffer built once at set-up from the keys the neighbours swap; the step is the dense one
+without the y/z ghost copies (the sparse storage wraps periodic neighbours) and without the
+overlap. Either gives the dense one-process result bit for bit
+(tests/flow/test_storage_decomposition.py).
+
 Fields (:meth:`DistributedFlowSolver.density`, ``velocity``, ``mass``) are assembled on every
 rank (Allgatherv: every rank takes the same decisions in :func:`flow_lbm.scenes.run_scene`);
 :meth:`DistributedFlowSolver.state_arrays` gathers the global state to rank 0 in exactly the
 layout of :meth:`FlowSolver.state_arrays`, so a checkpoint written with any K (or by the
-one-rank :class:`FlowSolver`) restarts with any other K.
+one-rank :class:`FlowSolver`) restarts with any other K; sparse slabs gather their buffers in
+rank order (a restart needs the same K).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import os
+import sys
 import time
 import types
 
 import numpy as np
 
+from runtime.errors import CaseError, InstabilityError
 from runtime.numba_env import numba_threads
 
-from .boundaries import prepare_links, prepare_planes
+from . import solver as _solver
+from .boundaries import prepare_links
 from .geometry import BoundaryLinks
-from .kernels import bouzidi_fill, bouzidi_fill_par, bulk_kernel, ghost_fill, ghost_fold, nee_fill, nee_fill_par
+from .interface import STORAGES
+from .kernels import bouzidi_fill, bouzidi_fill_par, ghost_fill, ghost_fold, nee_fill, nee_fill_par
 from .lattice import D3Q19
-from .solver import FlowSolver
+from .solver import FlowSolver, boundary_setup
+from .sparse import SparseFlowSolver
 from .sparse import fill_args as _fill_args
 
 __all__ = ["slab_bounds", "DistributedFlowSolver", "SlabSolver", "world", "launched_comm", "solver_class",
-           "NullWriter", "is_root"]
+           "make_solver", "NullWriter", "is_root"]
 
 _L = D3Q19
 _DOWN, _UP = 11, 12
+# mpi4py.MPI is imported inside the functions that need it: importing it initialises MPI, which a
+# one-process run must not do (launched_comm).
 
 
 def world():
@@ -82,9 +102,6 @@ def world():
 def launched_comm():
     """``COMM_WORLD`` when this process is one of several MPI ranks (started by mpiexec, or
     ``python -m mpi4py``), else None. Does not initialise MPI in a plain one-process run."""
-    import os
-    import sys
-
     env = ("PMI_SIZE", "PMI_RANK", "OMPI_COMM_WORLD_SIZE", "MPI_LOCALNRANKS", "PMIX_RANK")
     if "mpi4py.MPI" not in sys.modules and not any(k in os.environ for k in env):
         return None
@@ -144,17 +161,36 @@ def global_stride(shape, dtype) -> int:
     return -(-P * isz // 4096) * 4096 // isz + 64 // isz
 
 
-class SlabSolver(FlowSolver):
-    """The :class:`FlowSolver` of one slab; its x ghost planes are filled by a halo exchange.
-
-    Built by :class:`DistributedFlowSolver` (use that). The boundary arrays are those of the
-    global lattice translated to the slab, with x left unwrapped (indices -1 and n are the
-    ghost planes) so that a link across the slab face reads/writes the ghost plane.
-    """
+class _Slab:
+    """What a slab adds to a storage: its global faces are checked by
+    :class:`DistributedFlowSolver` on the global geometry, its boundary arrays are the global
+    lattice's translated to the slab (x unwrapped: indices -1 and n are the ghost planes, so a
+    link across the slab face reads/writes the ghost plane)."""
 
     def _check_open_faces(self):
-        # the global faces are checked by DistributedFlowSolver on the global geometry
         return None
+
+    def set_links(self, la):
+        """Use the (translated, padded) wall-link arrays ``la``, mapped to this storage."""
+        self._links = la
+
+
+class SlabSolver(_Slab, FlowSolver):
+    """The dense :class:`FlowSolver` of one slab; its x ghost planes are filled by a halo
+    exchange. Built by :class:`DistributedFlowSolver` (use that)."""
+
+
+class SparseSlabSolver(_Slab, SparseFlowSolver):
+    """The :class:`flow_lbm.sparse.SparseFlowSolver` of one slab: the positions beyond its x
+    faces that its fluid links to are halo slots, filled by the halo exchange. Built by
+    :class:`DistributedFlowSolver` (use that)."""
+
+    def set_links(self, la):
+        self._links = self._map_fields(la, lambda name, v: name != "dirs" and v.ndim == 1)
+
+
+SLABS = {"dense": SlabSolver, "sparse": SparseSlabSolver}
+"""The slab solver of each storage."""
 
 
 class DistributedFlowSolver:
@@ -166,6 +202,9 @@ class DistributedFlowSolver:
 
     Parameters
     ----------
+    storage : str
+        ``"dense"`` (default) or ``"sparse"``: the storage of every slab
+        (:class:`SlabSolver` / :class:`SparseSlabSolver`).
     comm : mpi4py communicator, optional
         Default :func:`launched_comm`: ``COMM_WORLD`` when started on several ranks, else one
         rank without MPI. Every call that returns a field is collective.
@@ -176,36 +215,47 @@ class DistributedFlowSolver:
         update planes 1 and n, fill their inlet/outlet nodes, start the messages, update
         planes 2 .. n-1 and the other inlet/outlet nodes, then wait. Same result either way
         (every node reads and writes only its own entries in an AA step, so the order of
-        nodes is free). Not with y or z periodic.
+        nodes is free). Dense storage only, not with y or z periodic.
 
     Attributes
     ----------
     rank, size : int
     bounds : (x0, x1) of this rank's slab.
     messages_per_step, bytes_per_message : int
-        Messages this rank sends per time step (its neighbours) and their size.
+        Messages this rank sends per time step (its neighbours) and their size (dense: the
+        largest, sparse: the largest of its messages).
     exchange_seconds : float
         Wall time spent in the halo exchange so far (packing, waiting, unpacking).
-    local : SlabSolver
+    local : SlabSolver or SparseSlabSolver
         This rank's solver; ``local.force`` (3, x1 - x0, ny, nz) is this rank's part of the
         force field.
     solid : bool (nx, ny, nz), global.
+    storage : str
+        The slabs' storage. Dense: :meth:`state_arrays` is the one-rank dense layout (restarts
+        with any number of ranks); sparse: the slabs' buffers one after the other (restarts
+        with the same number of ranks).
     """
 
-    storage = "dense"  # the state layout is the dense solver's
+    MAGIC_MARGIN = FlowSolver.MAGIC_MARGIN
+    MAGIC_WALL_LAYERS = FlowSolver.MAGIC_WALL_LAYERS
 
     def __init__(self, shape, tau, collision="bgk", magic=3 / 16, dtype=np.float64, solid=None,
                  boundary_links=None, periodic=(True, True, True), inlets=(), outlets=(),
                  body_force=(0.0, 0.0, 0.0), force_field=False, tau_field=None, threads=None,
-                 comm=None, min_planes=4, overlap=True):
-        self.overlap = bool(overlap)
+                 force_magic=None, wall_scheme="cli", storage="dense", comm=None, min_planes=4,
+                 overlap=True):
+        if storage not in SLABS:
+            raise ValueError(f"storage: 'dense' or 'sparse', got {storage!r}")
+        self.storage = storage
+        self.overlap = bool(overlap) and storage == "dense"
         self.comm = launched_comm() if comm is None else comm
         self.rank = 0 if self.comm is None else self.comm.Get_rank()
         self.size = 1 if self.comm is None else self.comm.Get_size()
         self.shape = tuple(int(n) for n in shape)
         nx, ny, nz = self.shape
         self.periodic = tuple(bool(p) for p in periodic)
-        if self.periodic[2] and (len(inlets) + len(outlets) or (boundary_links is not None and len(boundary_links))):
+        if (storage == "dense" and self.periodic[2]
+                and (len(inlets) + len(outlets) or (boundary_links is not None and len(boundary_links)))):
             raise NotImplementedError("DistributedFlowSolver: z periodic with wall links or "
                                       "inlets/outlets is not supported (make x or y the periodic axis)")
         self.bounds_all = slab_bounds(nx, self.size)
@@ -221,55 +271,60 @@ class DistributedFlowSolver:
         self.collision = collision
 
         # global boundary arrays (O(surface)), then their slab part
-        gplanes = prepare_planes(inlets, outlets, self.shape, self.periodic, self.solid, self.dtype)
-        plane_mask = np.zeros(self.shape, bool)
-        if len(gplanes.nodes):
-            plane_mask[tuple(gplanes.nodes.T)] = True
-        links = boundary_links
-        if links is None:
-            links = BoundaryLinks(np.zeros((0, 3), np.int64), np.zeros(0, np.int64), np.zeros(0))
-        keep = ~plane_mask[tuple(links.nodes.T)] if len(links) else np.zeros(0, bool)
-        links = links.select(keep)
-        if len(links) and self.solid[tuple(links.nodes.T)].any():
-            raise ValueError("boundary_links: a link starts at a solid node")
-        glinks = prepare_links(links, self.shape, self.periodic, self.solid, self.dtype)
-        FlowSolver._check_open_faces(types.SimpleNamespace(
-            shape=self.shape, periodic=self.periodic, solid=self.solid, _plane_mask=plane_mask, links=links))
+        gplanes, plane_mask, links = boundary_setup(inlets, outlets, boundary_links, self.shape, self.periodic,
+                                                    self.solid, self.dtype)
+        glinks = prepare_links(links, self.shape, self.periodic, self.solid, self.dtype, scheme=wall_scheme)
+        glob = types.SimpleNamespace(shape=self.shape, periodic=self.periodic, solid=self.solid,
+                                     _plane_mask=plane_mask, links=links,
+                                     MAGIC_WALL_LAYERS=self.MAGIC_WALL_LAYERS)
+        FlowSolver._check_open_faces(glob)
         self._report_mask = ~self.solid & ~plane_mask
+        pshape = tuple(n + 2 for n in self.shape)
+        self._gmode = gplanes.mode
+        self._gfaces = tuple(gplanes.nodes.T)
+        self._ginner = tuple(np.array(np.unravel_index(gplanes.pf, pshape)) - 1)
 
         tf = None if tau_field is None else np.asarray(tau_field)[x0:x1]
         sel = (links.nodes[:, 0] >= x0) & (links.nodes[:, 0] < x1) if len(links) else np.zeros(0, bool)
         loc_links = BoundaryLinks(links.nodes[sel] - np.array([x0, 0, 0]), links.dirs[sel], links.q[sel])
-        self.local = SlabSolver((x1 - x0, ny, nz), tau, collision=collision, magic=magic, dtype=dtype,
-                                solid=self.solid[x0:x1], boundary_links=loc_links,
-                                periodic=(False,) + self.periodic[1:], inlets=self._local_bcs(inlets),
-                                outlets=self._local_bcs(outlets), body_force=body_force,
-                                force_field=force_field, tau_field=tf, threads=threads)
+        self.local = SLABS[storage]((x1 - x0, ny, nz), tau, collision=collision, magic=magic, dtype=dtype,
+                                    solid=self.solid[x0:x1], boundary_links=loc_links,
+                                    periodic=(False,) + self.periodic[1:], inlets=self._local_bcs(inlets),
+                                    outlets=self._local_bcs(outlets), body_force=body_force,
+                                    force_field=force_field, tau_field=tf, threads=threads,
+                                    force_magic=force_magic, wall_scheme=wall_scheme)
         self.body_force = self.local.body_force
+        self.force_magic = self.local.force_magic
+        if self.force_magic is not None:
+            # near-wall nodes of the whole lattice (a wall in the neighbour's slab counts)
+            self._magic_ok = FlowSolver._force_magic_allowed(glob)
+            self.local._init_magic_region(self._magic_ok[x0:x1].copy())
+            self._magic_box = None
         # the slab solver sees x - c_i beyond its faces as outside the lattice: take the global
         # link arrays instead, translated to the slab (x unwrapped: ghost planes 0 and n + 1)
         la = self._translate_links(glinks, sel, links.nodes[sel, 0] - x0)
-        self.local._links = la
         n = x1 - x0
         self._check_slab(la.ps, "wall links")
         self._check_slab(la.pxm, "wall links")
-        pb = self.local._planes_bc
+        pb = self.local._planes_padded
         for name in ("pb", "pf", "pff", "R", "Rff", "T"):
             if hasattr(pb, name):
                 self._check_slab(getattr(pb, name), "inlets/outlets", inner=name in ("pf", "pff"))
+        self.local.set_links(la)
         self._gps = glinks.ps[sel]  # the one-rank layout's target of each local link (state gathering)
         P = self.local._pshape[1] * self.local._pshape[2]
         plane = la.ps // P
         self._ghost_target = (plane == 0) | (plane == n + 1)
         self._setup_exchange()
+        self._sizes = None
+        if storage == "sparse":
+            self._slab_sizes()  # collective: here, where every rank is
         self.initialize()
 
     def _translate_links(self, gl, sel, ref):
         """The global :class:`~flow_lbm.boundaries.LinkArrays` rows ``sel`` in slab indices:
         padded flat index fields (int, one per link) and node coordinates ((L, 3) int) move
         to the slab, x taken as the image nearest to the link's node (local x ``ref``)."""
-        import dataclasses
-
         nx = self.shape[0]
         x0 = self.bounds[0]
         P = (self.shape[1] + 2) * (self.shape[2] + 2)
@@ -298,8 +353,6 @@ class DistributedFlowSolver:
 
     def _local_bcs(self, items):
         """The inlets/outlets of the global faces that lie (partly) in this slab, restricted to it."""
-        import dataclasses
-
         x0, x1 = self.bounds
         out = []
         for bc in items:
@@ -325,24 +378,85 @@ class DistributedFlowSolver:
 
     # ------------------------------------------------------------------ set-up
     def _setup_exchange(self):
-        nx = self.shape[0]
         r, k = self.rank, self.size
         per = self.periodic[0]
         lo = r - 1 if r > 0 else (k - 1 if per else None)
         hi = r + 1 if r < k - 1 else (0 if per else None)
         self._lo, self._hi = lo, hi
-        hi_slots, lo_slots = self.local._slots[0]  # c_x = +1, c_x = -1
+        cx = _L.c[:, 0]
+        hi_slots = np.nonzero(cx == 1)[0].astype(np.int64)
+        lo_slots = np.nonzero(cx == -1)[0].astype(np.int64)
         self._hi_slots, self._lo_slots = hi_slots, lo_slots
         _, nyp, nzp = self.local._pshape
         self._plane = nyp * nzp
-        m = len(lo_slots)
         dt = self.dtype
-        self._sbuf = [np.zeros((m, self._plane), dt), np.zeros((m, self._plane), dt)]  # to lo, to hi
-        self._rbuf = [np.zeros((m, self._plane), dt), np.zeros((m, self._plane), dt)]  # from lo, from hi
         self.exchange_seconds = 0.0  # wall time spent packing, exchanging and unpacking
         self.messages_per_step = int(lo is not None) + int(hi is not None)
+        if self.storage == "sparse":
+            self._setup_sparse_exchange()
+            return
+        m = len(lo_slots)
+        bufs = ([np.zeros((m, self._plane), dt), np.zeros((m, self._plane), dt)],  # to lo, to hi
+                [np.zeros((m, self._plane), dt), np.zeros((m, self._plane), dt)])  # from lo, from hi
+        self._bufs = {True: bufs, False: bufs}
         self.bytes_per_message = m * self._plane * dt.itemsize
-        _ = nx
+
+    def _plane_keys(self, p):
+        """(y, z) part of the padded keys this sparse slab stores on padded x-plane ``p``
+        (sorted), and their slots."""
+        loc = self.local
+        keys = loc._keys_sorted
+        sel = keys // self._plane == p
+        return keys[sel] % self._plane, loc._slot_of_sorted[sel]
+
+    def _setup_sparse_exchange(self):
+        """Flat buffer indices of every message of a sparse slab: the positions of the sent
+        plane that the receiver stores on its receiving plane (both sides compute the same
+        sorted list from each other's stored keys, swapped once here)."""
+        n = self.bounds[1] - self.bounds[0]
+        mine = {p: self._plane_keys(p) for p in (0, 1, n, n + 1)}
+        low = (mine[0][0], mine[1][0])  # what the lower neighbour needs of my planes 0, 1
+        high = (mine[n + 1][0], mine[n][0])  # ... the upper one of my planes n + 1, n
+        lo, hi = self._lo, self._hi
+        if self.size == 1:
+            from_lo = high if lo is not None else None  # periodic onto itself
+            from_hi = low if hi is not None else None
+        else:
+            from mpi4py import MPI
+
+            null = MPI.PROC_NULL
+            from_hi = self.comm.sendrecv(low, dest=null if lo is None else lo, sendtag=_DOWN,
+                                         source=null if hi is None else hi, recvtag=_DOWN)
+            from_lo = self.comm.sendrecv(high, dest=null if hi is None else hi, sendtag=_UP,
+                                         source=null if lo is None else lo, recvtag=_UP)
+        stride = self.local._F2.shape[1]
+        his, los = self._hi_slots, self._lo_slots
+
+        def index(plane, keys, slots):
+            yz, sl = mine[plane]
+            common = np.intersect1d(yz, keys)
+            pos = sl[np.searchsorted(yz, common)]
+            return np.ascontiguousarray((slots[:, None] * stride + pos[None, :]).reshape(-1))
+
+        empty = np.zeros(0, np.int64)
+        plans = {}
+        for even in (True, False):
+            if even:  # planes 1 / n -> the neighbours' ghosts; their planes n / 1 -> my ghosts 0 / n + 1
+                s_lo = index(1, from_lo[0], his) if lo is not None else empty
+                s_hi = index(n, from_hi[0], los) if hi is not None else empty
+                r_lo = index(0, from_lo[1], los) if lo is not None else empty
+                r_hi = index(n + 1, from_hi[1], his) if hi is not None else empty
+            else:  # ghosts 0 / n + 1 -> the neighbours' planes n / 1; theirs -> my planes 1 / n
+                s_lo = index(0, from_lo[1], los) if lo is not None else empty
+                s_hi = index(n + 1, from_hi[1], his) if hi is not None else empty
+                r_lo = index(1, from_lo[0], his) if lo is not None else empty
+                r_hi = index(n, from_hi[0], los) if hi is not None else empty
+            plans[even] = (s_lo, s_hi, r_lo, r_hi)
+        self._sparse_plan = plans
+        dt = self.dtype
+        self._bufs = {even: ([np.zeros(len(v), dt) for v in plans[even][:2]],
+                             [np.zeros(len(v), dt) for v in plans[even][2:]]) for even in (True, False)}
+        self.bytes_per_message = max([len(v) for pl in plans.values() for v in pl] + [0]) * dt.itemsize
 
     # ------------------------------------------------------------------ exchange
     def _exchange_planes(self, even):
@@ -360,16 +474,22 @@ class DistributedFlowSolver:
         requests for :meth:`_finish`. Even (fill): planes 1 / n -> the neighbours' ghost planes;
         odd (fold): ghost planes 0 / n+1 -> the neighbours' planes n / 1."""
         t0 = time.perf_counter()
-        F2 = self.local._F2
-        P = self._plane
-        send, _ = self._exchange_planes(even)
-        s_lo, s_hi = self._sbuf
-        r_lo, r_hi = self._rbuf
+        (s_lo, s_hi), (r_lo, r_hi) = self._bufs[even]
         have = (self._lo is not None, self._hi is not None)
-        for buf, (plane, slots), ok in ((s_lo, send[0], have[0]), (s_hi, send[1], have[1])):
-            if ok:
-                for m, q in enumerate(slots):
-                    buf[m] = F2[q, plane * P:(plane + 1) * P]
+        if self.storage == "sparse":
+            buf = self.local._buf
+            plan = self._sparse_plan[even]
+            for out, idx, ok in ((s_lo, plan[0], have[0]), (s_hi, plan[1], have[1])):
+                if ok:
+                    np.take(buf, idx, out=out)
+        else:
+            F2 = self.local._F2
+            P = self._plane
+            send, _ = self._exchange_planes(even)
+            for out, (plane, slots), ok in ((s_lo, send[0], have[0]), (s_hi, send[1], have[1])):
+                if ok:
+                    for m, q in enumerate(slots):
+                        out[m] = F2[q, plane * P:(plane + 1) * P]
         reqs = []
         if self.size > 1:
             comm = self.comm
@@ -387,11 +507,7 @@ class DistributedFlowSolver:
     def _finish(self, even: bool, reqs):
         """Wait for the messages of :meth:`_post` and unpack them."""
         t0 = time.perf_counter()
-        F2 = self.local._F2
-        P = self._plane
-        _, recv = self._exchange_planes(even)
-        s_lo, s_hi = self._sbuf
-        r_lo, r_hi = self._rbuf
+        (s_lo, s_hi), (r_lo, r_hi) = self._bufs[even]
         have = (self._lo is not None, self._hi is not None)
         if self.size == 1:
             if have[0]:  # periodic onto itself
@@ -401,24 +517,49 @@ class DistributedFlowSolver:
             from mpi4py import MPI
 
             MPI.Request.Waitall(reqs)
-        for buf, (plane, slots), ok in ((r_lo, recv[0], have[0]), (r_hi, recv[1], have[1])):
-            if ok:
-                for m, q in enumerate(slots):
-                    F2[q, plane * P:(plane + 1) * P] = buf[m]
+        if self.storage == "sparse":
+            buf = self.local._buf
+            plan = self._sparse_plan[even]
+            for vals, idx, ok in ((r_lo, plan[2], have[0]), (r_hi, plan[3], have[1])):
+                if ok:
+                    buf[idx] = vals
+        else:
+            F2 = self.local._F2
+            P = self._plane
+            _, recv = self._exchange_planes(even)
+            for vals, (plane, slots), ok in ((r_lo, recv[0], have[0]), (r_hi, recv[1], have[1])):
+                if ok:
+                    for m, q in enumerate(slots):
+                        F2[q, plane * P:(plane + 1) * P] = vals[m]
         self.exchange_seconds += time.perf_counter() - t0
 
     def _exchange(self, even: bool):
         self._finish(even, self._post(even))
 
     # ------------------------------------------------------------------ stepping
-    def step(self, n=1):
-        """Advance ``n`` time steps (collective)."""
+    def step(self, n=1, velocity_out=None):
+        """Advance ``n`` time steps (collective); ``velocity_out`` (global, float64 (3, nx, ny,
+        nz)) receives on every rank the velocity the last step's collision used, as
+        :meth:`FlowSolver.step` writes it."""
         loc = self.local
         threads = loc.threads
         if threads is None and int(np.prod(loc.shape)) < loc.SMALL:
             threads = 1
+        n = int(n)
+        if velocity_out is not None:
+            want = (3,) + self.shape
+            if (not isinstance(velocity_out, np.ndarray) or velocity_out.shape != want
+                    or velocity_out.dtype != np.float64 or not velocity_out.flags.c_contiguous):
+                raise ValueError(f"velocity_out: need a C-contiguous float64 array of shape {want}")
         with numba_threads(threads):
-            self._step(int(n))
+            if velocity_out is None or n < 1:
+                self._step(n)
+                return
+            self._step(n - 1)
+            if getattr(self, "_uloc", None) is None:
+                self._uloc = np.zeros((3,) + loc.shape)
+            self._step(1, self._uloc)
+        self._allgather_x(self._uloc, velocity_out)
 
     def _range_args(self, args, a, b):
         """Bulk-kernel arguments that update only the padded planes ``a .. b-1``: plane views
@@ -427,7 +568,8 @@ class DistributedFlowSolver:
         q = _L.q
         loc = self.local
         nloc = loc.shape[0]
-        if len(args) != q + 15 or args[q] is not loc._mask or args[q + 5] != nloc:
+        lam = len(args) == q + 18  # force mode "fieldlam": wc, fmagic, magic_region at the end
+        if len(args) not in (q + 15, q + 18) or args[q] is not loc._mask or args[q + 5] != nloc:
             return None
 
         def cut(x):
@@ -435,13 +577,14 @@ class DistributedFlowSolver:
 
         planes = tuple(p[a - 1:b + 1] for p in args[:q])
         fields = tuple(cut(x) for x in args[q:q + 5])
-        return planes + fields + (b - a,) + tuple(args[q + 6:])
+        rest = tuple(args[q + 6:q + 15])
+        if lam:
+            rest += tuple(args[q + 15:q + 17]) + (cut(args[q + 17]),)
+        return planes + fields + (b - a,) + rest
 
     def _nee_split(self, pb):
         """Inlet/outlet rows whose node and inner neighbours all lie on plane 1 or on plane n
         (the sent planes: filled before the messages go), and the others."""
-        import dataclasses
-
         n = self.bounds[1] - self.bounds[0]
         P = self._plane
         m = len(pb.pb)
@@ -457,11 +600,15 @@ class DistributedFlowSolver:
 
         return rows(early), rows(~early)
 
-    def _step(self, n):
+    def _step(self, n, uloc=None):
+        """``n`` steps; ``uloc`` (3, x1 - x0, ny, nz) float64: the velocity of the last
+        collision (no overlap then)."""
+        if n < 1:
+            return
         loc = self.local
+        dense = self.storage == "dense"
         key, args = loc._bulk_args()
-        even = bulk_kernel("even", *key, loc._dt)
-        odd = bulk_kernel("odd", *key, loc._dt)
+        even, odd = loc._bulk_kernels(key)
         pshape = loc._pshape
         F2 = loc._F2
         pb = loc._planes_bc
@@ -472,27 +619,40 @@ class DistributedFlowSolver:
         per = loc.periodic
         nl = self.bounds[1] - self.bounds[0]
         ranges = None
-        if self.overlap and not (per[1] or per[2]) and self.messages_per_step:
+        if self.overlap and uloc is None and not (per[1] or per[2]) and self.messages_per_step:
             ranges = [self._range_args(args, a, b) for a, b in ((1, 2), (nl, nl + 1), (2, nl))]
             if any(r is None for r in ranges):
                 ranges = None
         if ranges is None:
             nee = _fill_args(ne, loc, pb) if len(pb.pb) else None
-            for _ in range(n):
+            if uloc is not None and dense:
+                even_u, odd_u = loc._bulk_kernels(key, velocity=True)
+                uargs = args + (uloc[0], uloc[1], uloc[2])
+            for it in range(n):
+                last = uloc is not None and it == n - 1
+                if last and not dense:
+                    loc._collision_velocity(uloc)
                 if loc.time_step % 2 == 0:
-                    even(*args)
+                    if last and dense:
+                        even_u(*uargs)
+                    else:
+                        even(*args)
                     if nee:
                         ne(F2, True, *nee)
                     self._exchange(True)
                     if len(la.dirs):
                         bz(F2, True, *bza)
-                    if per[1]:  # z ghosts: inside the even kernel (zfill)
+                    if dense and per[1]:  # z ghosts: inside the even kernel (zfill)
                         ghost_fill(F2, *pshape, 1, *loc._slots[1])
                 else:
-                    odd(*args)
-                    for a in (1, 2):
-                        if per[a]:
-                            ghost_fold(F2, *pshape, a, *loc._slots[a])
+                    if last and dense:
+                        odd_u(*uargs)
+                    else:
+                        odd(*args)
+                    if dense:
+                        for a in (1, 2):
+                            if per[a]:
+                                ghost_fold(F2, *pshape, a, *loc._slots[a])
                     if nee:
                         ne(F2, False, *nee)
                     self._exchange(False)
@@ -559,13 +719,6 @@ class DistributedFlowSolver:
         return delta
 
     @property
-    def _buf(self):
-        """Shape and dtype of the one-rank population buffer (a zero-stride view holding no
-        data: for layout checks such as :func:`flow_lbm.background.lookup`; the state itself
-        is :meth:`state_arrays`)."""
-        return np.broadcast_to(np.zeros(1, self.dtype), (_L.q * global_stride(self.shape, self.dtype),))
-
-    @property
     def lattice_updates_per_step(self):
         return int((~self.solid).sum())
 
@@ -610,6 +763,80 @@ class DistributedFlowSolver:
         _ = lead
         return out
 
+    # ------------------------------------------------------------------ fields for a partner
+    @property
+    def tau_field(self):
+        """This rank's relaxation time per node (x1 - x0, ny, nz), writable in place, or None."""
+        return self.local.tau_field
+
+    def velocity_box(self, out, box=None):
+        """:meth:`FlowSolver.velocity_box` of the global lattice into ``out`` on every rank
+        (collective; the whole field is assembled, then the box copied)."""
+        u = self.velocity()
+        if box is None:
+            out[...] = u
+        else:
+            sl = (slice(None),) + tuple(slice(lo, hi) for lo, hi in box)
+            out[sl] = u[sl]
+        return out
+
+    def face_velocity(self, out):
+        """:meth:`FlowSolver.face_velocity` of the global lattice (collective)."""
+        if len(self._gmode):
+            local = np.ascontiguousarray(self._slice(out, 1), dtype=np.float64)
+            self.local.face_velocity(local)
+            self._allgather_x(local, out)
+        return out
+
+    def opening_nodes(self):
+        """``(faces, inner)`` global index tuples of the opening face nodes and their inner nodes."""
+        return tuple(v.copy() for v in self._gfaces), tuple(v.copy() for v in self._ginner)
+
+    def needs_mass_levelling(self):
+        """:meth:`FlowSolver.needs_mass_levelling` of the global openings."""
+        mode = self._gmode
+        return bool(len(mode) > 0 and np.all((mode == 0) | (mode == 3)))
+
+    def state_layout(self):
+        """``(shape, dtype)`` of the gathered populations: dense, the one-rank layout; sparse,
+        the slabs' buffers one after the other."""
+        if self.storage == "sparse":
+            return (int(sum(self._slab_sizes())),), self.dtype
+        return (_L.q * global_stride(self.shape, self.dtype),), self.dtype
+
+    def _slab_sizes(self):
+        """Length of every rank's sparse population buffer (collective on first use)."""
+        if getattr(self, "_sizes", None) is None:
+            m = int(self.local._buf.size)
+            self._sizes = [m] if self.size == 1 else [int(v) for v in self.comm.allgather(m)]
+        return self._sizes
+
+    def set_force_magic_box(self, box, margin=None):
+        """:meth:`FlowSolver.set_force_magic_box` with a global ``box`` (every rank the same):
+        each rank marks its part, near-wall nodes judged on the whole lattice."""
+        if self.force_magic is None:
+            raise ValueError("set_force_magic_box: the solver was built without force_magic")
+        m = self.MAGIC_MARGIN if margin is None else int(margin)
+        new = tuple((max(0, int(lo) - m), min(n, int(hi) + m)) for (lo, hi), n in zip(box, self.shape))
+        if new == self._magic_box:
+            return
+        x0, x1 = self.bounds
+        region = self.local.magic_region
+
+        def local(b):
+            (a0, b0), rest = b[0], b[1:]
+            lo, hi = max(a0, x0), min(b0, x1)
+            return None if hi <= lo else (slice(lo, hi),) + tuple(slice(a, c) for a, c in rest)
+
+        if self._magic_box is not None:
+            old = local(self._magic_box)
+            if old is not None:
+                region[(slice(old[0].start - x0, old[0].stop - x0),) + old[1:]] = 0
+        sl = local(new)
+        if sl is not None:
+            region[(slice(sl[0].start - x0, sl[0].stop - x0),) + sl[1:]] = self._magic_ok[sl]
+        self._magic_box = new
+
     def density(self):
         """rho (nx, ny, nz) on every rank (collective); 1 at solid nodes."""
         return self._allgather_x(self.local.density(), np.empty(self.shape))
@@ -637,8 +864,6 @@ class DistributedFlowSolver:
         rho, u = self.density(), self.velocity()
         bad = ~(np.isfinite(rho) & np.isfinite(u).all(axis=0)) & ~self.solid
         if bad.any():
-            from runtime.errors import InstabilityError
-
             node = tuple(int(v) for v in np.argwhere(bad)[0])
             raise InstabilityError("flow_lbm: non-finite density/velocity", self.time_step,
                                    f"node {node}", f"{int(bad.sum())} bad nodes")
@@ -655,9 +880,30 @@ class DistributedFlowSolver:
         F2 = self.local._F2
         return x0 + lo, F2[:, lo * P:hi * P]
 
+    def _fields_state(self):
+        """The gathered force and tau fields (collective; filled on rank 0)."""
+        extra = {}
+        if self.local.force is not None:
+            f = np.empty((3,) + self.shape, self.dtype) if self.rank == 0 else None
+            extra["force"] = self._gather_x(self.local.force, f)
+        if self.local._tau_field is not None:
+            t = np.empty(self.shape, self.dtype) if self.rank == 0 else None
+            extra["tau_field"] = self._gather_x(self.local._tau_field, t)
+        return extra
+
     def state_arrays(self):
-        """The global state in :meth:`FlowSolver.state_arrays`' layout (collective): the dict
-        on rank 0, ``{}`` on the other ranks."""
+        """The global state (collective): the dict on rank 0, ``{}`` on the other ranks. Dense:
+        in :meth:`FlowSolver.state_arrays`' layout; sparse: every slab's buffer in rank order
+        (``slab_sizes`` their lengths), restarting with the same number of ranks."""
+        if self.storage == "sparse":
+            sizes = self._slab_sizes()
+            mine = self.local._buf.copy()
+            parts = [mine] if self.size == 1 else self.comm.gather(mine, root=0)
+            extra = self._fields_state()
+            if self.rank != 0:
+                return {}
+            return {"populations": np.concatenate(parts), "time_step": np.array(self.time_step, dtype=np.int64),
+                    "slab_sizes": np.array(sizes, dtype=np.int64), **extra}
         nx, ny, nz = self.shape
         P = self._plane
         start, mine = self._slab_planes()
@@ -684,13 +930,7 @@ class DistributedFlowSolver:
         parts = [(start, np.ascontiguousarray(mine), patch, ghosts)]
         if self.size > 1:
             parts = self.comm.gather(parts[0], root=0)
-        extra = {}
-        if self.local.force is not None:
-            f = np.empty((3,) + self.shape, self.dtype) if self.rank == 0 else None
-            extra["force"] = self._gather_x(self.local.force, f)
-        if self.local._tau_field is not None:
-            t = np.empty(self.shape, self.dtype) if self.rank == 0 else None
-            extra["tau_field"] = self._gather_x(self.local._tau_field, t)
+        extra = self._fields_state()
         if self.rank != 0:
             return {}
         stride = global_stride(self.shape, self.dtype)
@@ -736,17 +976,27 @@ class DistributedFlowSolver:
     def load_state(self, state):
         """Restore a global state (from :meth:`state_arrays` or :meth:`FlowSolver.state_arrays`,
         same case); every rank passes the same ``state``."""
-        stride = global_stride(self.shape, self.dtype)
         pop = np.asarray(state["populations"])
-        if pop.shape != (_L.q * stride,) or pop.dtype != self.dtype:
-            raise ValueError(f"load_state: populations {pop.shape} {pop.dtype} do not match "
-                             f"{(_L.q * stride,)} {self.dtype}")
-        G = pop.reshape(_L.q, stride)
-        x0, x1 = self.bounds
-        P = self._plane
-        n = x1 - x0
         loc = self.local
-        loc._F2[:, :(n + 2) * P] = G[:, x0 * P:(x1 + 2) * P]
+        if self.storage == "sparse":
+            sizes = self._slab_sizes()
+            if list(np.asarray(state.get("slab_sizes", []))) != sizes or pop.dtype != self.dtype:
+                raise ValueError(f"load_state: the state is not the one of {self.size} sparse slabs of this "
+                                 f"lattice (slab sizes {list(np.asarray(state.get('slab_sizes', [])))} "
+                                 f"{pop.dtype}, need {sizes} {self.dtype}; a sparse state restarts with the "
+                                 "same number of ranks)")
+            start = int(sum(sizes[:self.rank]))
+            loc._buf[...] = pop[start:start + sizes[self.rank]]
+        else:
+            stride = global_stride(self.shape, self.dtype)
+            if pop.shape != (_L.q * stride,) or pop.dtype != self.dtype:
+                raise ValueError(f"load_state: populations {pop.shape} {pop.dtype} do not match "
+                                 f"{(_L.q * stride,)} {self.dtype}")
+            G = pop.reshape(_L.q, stride)
+            x0, x1 = self.bounds
+            P = self._plane
+            n = x1 - x0
+            loc._F2[:, :(n + 2) * P] = G[:, x0 * P:(x1 + 2) * P]
         loc.time_step = int(state["time_step"])
         if "force" in state:
             if loc.force is None:
@@ -765,23 +1015,19 @@ def solver_class(case=None, storage=None, comm=None):
     if storage is None:
         st = getattr(getattr(case, "flow", None), "storage", None)
         storage = getattr(st, "value", st) or "dense"
+    if storage not in STORAGES:
+        raise CaseError(f"flow.storage: 'dense' or 'sparse', got {storage!r}")
     c = comm
     if c is not None and c.Get_size() > 1:
-        if storage == "sparse":
-            from runtime.errors import CaseError
-
-            raise CaseError("flow.storage: sparse storage runs on one rank only (no MPI decomposition yet)")
-        import functools
-
-        return functools.partial(DistributedFlowSolver, comm=c)
+        return functools.partial(DistributedFlowSolver, comm=c, storage=storage)
     if storage == "sparse":
-        from .sparse import SparseFlowSolver
-
         return SparseFlowSolver
-    if storage != "dense":
-        from runtime.errors import CaseError
-
-        raise CaseError(f"flow.storage: 'dense' or 'sparse', got {storage!r}")
-    from . import solver as _solver
-
     return _solver.FlowSolver  # looked up now: code that substitutes flow_lbm.solver.FlowSolver keeps working
+
+
+def make_solver(shape, tau, *, storage="dense", comm=None, **kwargs):
+    """Build the flow solver of ``storage`` (:data:`flow_lbm.interface.STORAGES`) and
+    decomposition (``comm`` with several ranks: MPI slabs) for the other arguments of
+    :class:`flow_lbm.solver.FlowSolver`: the one entry point behind
+    :class:`flow_lbm.interface.FlowSolverInterface`."""
+    return solver_class(storage=storage, comm=comm)(shape, tau, **kwargs)

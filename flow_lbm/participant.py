@@ -22,7 +22,7 @@ One stage, ``step`` (coupler.contract): with the membrane of the previous step (
    the transport's shared-memory slot when it has one (no separate pass, no copy); the
    opening face nodes get their prescribed values. The transport thus advances from t^n on
    u^n (explicit in the velocity);
-5. velocity after the step on the box around the membrane (a numba kernel of this module)
+5. velocity after the step on the box around the membrane (the solver's ``velocity_box``)
    and interpolation at the nodes
    ``U_p = sum_x u(x) delta_h(x - X_p)`` with the same support (the points did not move;
    Peskin 2002 eqs. 4.7-4.8): interpolation is the transpose of the spreading, masked nodes
@@ -69,6 +69,7 @@ run skips the spin-up (the state replaces it).
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
@@ -80,10 +81,21 @@ from typing import Optional
 import numpy as np
 from numba import njit, prange
 
-from runtime.caseio import build, require
 from coupler.contract import Declaration
-from runtime.errors import SPEED_BOUND, CaseError, InstabilityError
 from coupler.participant import Participant
+from flow_lbm.background import DEFAULT_DIR, key_hash
+from flow_lbm.boundaries import Inlet
+from flow_lbm.collision import WALL_MAGIC
+from flow_lbm.crossslot import MAX_CELL_RE, crossslot, min_stable_resolution
+from flow_lbm.ib import KERNELS, Support, sheet_magic
+from flow_lbm.interface import STORAGES
+from flow_lbm.parallel import make_solver
+from flow_lbm.units import CS, MACH_LIMIT, SQUARE_DUCT_PEAK_RATIO
+from runtime.caseio import build, require
+from runtime.checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
+from runtime.errors import SPEED_BOUND, CaseError, InstabilityError
+from runtime.geometry import inside_flags_box, mesh_box
+from runtime.output import RunWriter, resume_run_writer
 from runtime.progress import Progress
 
 __all__ = ["FlowParticipant", "FlowSection", "macroscopic_velocity"]
@@ -179,6 +191,11 @@ class FlowSection:
         this many steps, and at the start and the end; 0: never.
     threads : int, optional
         numba threads of the bulk kernel (default: the coupler's thread count).
+    storage : str
+        Population storage (:data:`flow_lbm.interface.STORAGES`): ``"dense"`` (default, the
+        whole lattice) or ``"sparse"`` (the fluid nodes only, :mod:`flow_lbm.sparse`; a
+        third of the cross-slot's lattice is fluid). Same results (bitwise, tested); the
+        checkpoints and the cached spin-up of one storage do not load into the other.
     """
 
     scene: str = "shear"
@@ -203,10 +220,9 @@ class FlowSection:
     check_every: int = 100
     output_every: int = 0
     threads: Optional[int] = None
+    storage: str = "dense"
 
     def __post_init__(self):
-        from flow_lbm.ib import KERNELS
-
         require(self.scene in SCENES, "scene", f"{self.scene!r} is not one of {', '.join(SCENES)}")
         require(len(self.shape) == 3 and all(s >= 4 and s == int(s) for s in self.shape),
                 "shape", f"needs 3 integers >= 4, got {self.shape}")
@@ -241,8 +257,6 @@ class FlowSection:
         require(self.background in ("auto", "on", "off"), "background",
                 f"{self.background!r}: auto, on or off")
         if self.scene == "crossslot":
-            from flow_lbm.crossslot import MAX_CELL_RE, min_stable_resolution
-
             width = self.resolution - 1 + 2 * self.wall_offset
             cell = self.crossslot_u_mean() / self.nu
             require(cell <= MAX_CELL_RE * (1 + 1e-12), "resolution",
@@ -255,12 +269,11 @@ class FlowSection:
         require(self.check_every >= 1, "check_every", "must be >= 1")
         require(self.output_every >= 0, "output_every", "must be >= 0")
         require(self.threads is None or self.threads >= 1, "threads", "must be >= 1")
+        require(self.storage in STORAGES, "storage", f"{self.storage!r}: {' or '.join(STORAGES)}")
         if self.scene == "shear":
             speed = self.shear_rate * 0.5 * (self.shape[2] - 1)
             require(speed < 0.1, "shear_rate", f"plate speed {speed:.3g} >= 0.1 (Mach limit)")
         if self.scene == "crossslot":
-            from flow_lbm.units import CS, MACH_LIMIT, SQUARE_DUCT_PEAK_RATIO
-
             u = self.crossslot_u_mean()
             mach = SQUARE_DUCT_PEAK_RATIO * u / CS
             require(mach <= MACH_LIMIT * (1 + 1e-12), "u_mean" if self.u_mean > 0 else "re",
@@ -283,9 +296,6 @@ class FlowSection:
         """The TRT magic parameter used: ``magic``, or the scene's default (``magic``)."""
         if self.magic is not None:
             return float(self.magic)
-        from flow_lbm.collision import WALL_MAGIC
-        from flow_lbm.ib import sheet_magic
-
         if self.scene == "crossslot":
             return WALL_MAGIC
 
@@ -298,8 +308,6 @@ class FlowSection:
         if self.membrane_magic is not None:
             return float(self.membrane_magic)
         if self.scene == "crossslot" and self.collision == "trt":
-            from flow_lbm.ib import sheet_magic
-
             return sheet_magic(self.kernel)
         return None
 
@@ -319,8 +327,6 @@ class FlowSection:
         developed inlet profile (cross-slot), the plate speed (shear), 0 (periodic: its body
         force sets no steady speed)."""
         if self.scene == "crossslot":
-            from flow_lbm.units import SQUARE_DUCT_PEAK_RATIO
-
             return SQUARE_DUCT_PEAK_RATIO * self.crossslot_u_mean()
         if self.scene == "shear":
             return self.shear_rate * 0.5 * (self.shape[2] - 1)
@@ -369,60 +375,6 @@ class FlowSection:
             return self.u_mean
         width = self.resolution - 1 + 2 * self.wall_offset
         return self.re * self.nu / width
-
-
-@njit(cache=True, parallel=True)
-def _velocity_box(p0, p1, p2, p3, p4, p5, p6, p7, p8, p9, p10, p11, p12, p13, p14, p15, p16,
-                  p17, p18, offset, fx, fy, fz, bx, by, bz, mask,
-                  lo0, hi0, lo1, hi1, lo2, hi2, out):
-    """Guo velocity ``u = (sum_i f_i c_i + F/2) / rho`` on the box [lo, hi) of the lattice.
-
-    ``f_i(x) = p_i[p(x) + offset[i]]`` with ``p_i`` the flat padded plane the AA pattern reads
-    for velocity i at this parity and ``p(x)`` the flat index of ``x`` in the padded plane
-    (:func:`macroscopic_velocity`); D3Q19 in the order of :data:`flow_lbm.lattice.D3Q19`
-    (checked at import); ``F = (b + f) * mask`` (uniform body force plus the force field, zero
-    at solid nodes) and ``u = 0`` at solid nodes, as :meth:`flow_lbm.solver.FlowSolver.velocity`.
-    The 19 planes are separate arguments so the inner z loop vectorises.
-    """
-    ny2 = out.shape[2] + 2
-    nz2 = out.shape[3] + 2
-    for i in prange(lo0, hi0):
-        for j in range(lo1, hi1):
-            row = ((i + 1) * ny2 + (j + 1)) * nz2 + 1
-            for k in range(lo2, hi2):
-                r = row + k
-                f0 = p0[r + offset[0]]
-                f1 = p1[r + offset[1]]
-                f2 = p2[r + offset[2]]
-                f3 = p3[r + offset[3]]
-                f4 = p4[r + offset[4]]
-                f5 = p5[r + offset[5]]
-                f6 = p6[r + offset[6]]
-                f7 = p7[r + offset[7]]
-                f8 = p8[r + offset[8]]
-                f9 = p9[r + offset[9]]
-                f10 = p10[r + offset[10]]
-                f11 = p11[r + offset[11]]
-                f12 = p12[r + offset[12]]
-                f13 = p13[r + offset[13]]
-                f14 = p14[r + offset[14]]
-                f15 = p15[r + offset[15]]
-                f16 = p16[r + offset[16]]
-                f17 = p17[r + offset[17]]
-                f18 = p18[r + offset[18]]
-                rho = (f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13
-                       + f14 + f15 + f16 + f17 + f18)
-                jx = f1 - f2 + f7 - f8 + f9 - f10 + f11 - f12 + f13 - f14
-                jy = f3 - f4 + f7 - f8 - f9 + f10 + f15 - f16 + f17 - f18
-                jz = f5 - f6 + f11 - f12 - f13 + f14 + f15 - f16 - f17 + f18
-                if mask[i, j, k] == 0:
-                    out[0, i, j, k] = 0.0
-                    out[1, i, j, k] = 0.0
-                    out[2, i, j, k] = 0.0
-                else:
-                    out[0, i, j, k] = (jx + 0.5 * (bx + fx[i, j, k])) / rho
-                    out[1, i, j, k] = (jy + 0.5 * (by + fy[i, j, k])) / rho
-                    out[2, i, j, k] = (jz + 0.5 * (bz + fz[i, j, k])) / rho
 
 
 @njit(cache=True, parallel=True)
@@ -475,120 +427,10 @@ def check_interval(speed: float, bound: float, longest: int, accel: float = 0.0)
     return max(1, min(longest, int(math.log((bound + b) / u0) / math.log(g))))
 
 
-def _check_order():
-    from flow_lbm.lattice import D3Q19
-
-    c = D3Q19.c
-    want = [(0, 0, 0), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1),
-            (1, 1, 0), (-1, -1, 0), (1, -1, 0), (-1, 1, 0), (1, 0, 1), (-1, 0, -1), (1, 0, -1),
-            (-1, 0, 1), (0, 1, 1), (0, -1, -1), (0, 1, -1), (0, -1, 1)]
-    if [tuple(int(v) for v in ci) for ci in c] != want:  # pragma: no cover
-        raise ImportError("flow_lbm.participant: the D3Q19 velocity order changed; update "
-                          "_velocity_box's moment sums")
-
-
-_check_order()
-
-
-def _parity_planes(solver):
-    """Slot ``plane[i]`` and flat offset ``offset[i]`` where the populations f_i of the current
-    state live (even step: slot i at x; odd step: slot opposite(i) at x - c_i)."""
-    from flow_lbm.lattice import D3Q19
-
-    c = D3Q19.c
-    ny, nz = solver.shape[1], solver.shape[2]
-    if solver.time_step % 2 == 0:
-        return np.arange(D3Q19.q, dtype=np.int64), np.zeros(D3Q19.q, dtype=np.int64)
-    offset = -((c[:, 0] * (ny + 2) + c[:, 1]) * (nz + 2) + c[:, 2]).astype(np.int64)
-    return D3Q19.opposite.astype(np.int64), offset
-
-
 def macroscopic_velocity(solver, out, box=None):
-    """Velocity of ``solver`` (a :class:`flow_lbm.solver.FlowSolver` with a force field) into
-    ``out`` (3, nx, ny, nz), on ``box = ((lo0, hi0), (lo1, hi1), (lo2, hi2))`` or everywhere.
-
-    Reads the populations where :meth:`FlowSolver._views` does (even step: slot i at x; odd
-    step: slot opposite(i) at x - c_i). Equal to ``solver.velocity()`` to round-off (tested)
-    at a fraction of its cost.
-    """
-    plane, offset = _parity_planes(solver)
-    f = solver.force
-    b = solver.body_force
-    whole = box is None
-    if whole:
-        box = tuple((0, n) for n in solver.shape)
-    F2 = solver._F2
-    planes = [F2[plane[q]] for q in range(len(plane))]
-    _velocity_box(*planes, offset, f[0], f[1], f[2], float(b[0]), float(b[1]), float(b[2]),
-                  solver._mask, box[0][0], box[0][1], box[1][0], box[1][1], box[2][0],
-                  box[2][1], out)
-    # opening face nodes lie on the lattice's outer planes: a box off them has none
-    if whole or any(lo == 0 or hi == n for (lo, hi), n in zip(box, solver.shape)):
-        _faces(solver, out, F2, plane, offset)
-    return out
-
-
-def face_velocity(solver, out):
-    """The inlet/outlet face nodes of ``out`` as :meth:`FlowSolver.velocity` reports them now
-    (the prescribed opening velocities); nothing else is touched."""
-    plane, offset = _parity_planes(solver)
-    _faces(solver, out, solver._F2, plane, offset)
-    return out
-
-
-def _faces(solver, out, F2, plane, offset):
-    if len(getattr(solver, "_pl_inlet", ())):
-        args = getattr(solver, "_pl_velocity_args", None)
-        if args is None:  # the opening set-up is fixed: convert and allocate once
-            pb = solver._planes_bc
-            n, f, ff = solver._pl_nodes, solver._pl_f, solver._pl_ff
-            m = len(pb.mode)
-            args = (pb.mode, np.ascontiguousarray(pb.ub, dtype=np.float64),
-                    np.ascontiguousarray(pb.rhob, dtype=np.float64),
-                    *(np.ascontiguousarray(v) for v in (*n, *f, *ff)))
-            solver._pl_velocity_args = args
-            solver._pl_velocity_scratch = (np.empty(m), np.empty(m))
-        _face_kernel(F2, plane, offset, *args, out, *solver._pl_velocity_scratch)
-    return out
-
-
-@njit(cache=True)
-def _face_kernel(F2, plane, offset, mode, ub, rhob, ni, nj, nk, fi, fj, fk, gi, gj, gk, out,
-                 a, b):
-    """Velocity at the inlet/outlet face nodes ``n`` as :meth:`FlowSolver.velocity` reports
-    it: the prescribed ``u_b`` (velocity openings, mode 0), ``rho0 u_b / rho_b`` (mass-flux
-    openings, mode 3, ``rho_b = 2 rho_f - rho_ff`` from the densities ``sum_i f_i`` of the
-    inner nodes ``f`` and ``ff``, as :meth:`FlowSolver._face_density`, summed in the same
-    order), otherwise the velocity of the inner node ``f`` (pressure / extrapolation
-    outlets, already in ``out``). Populations read as in :func:`_velocity_box`, one plane
-    at a time (the face nodes of a plane lie close together in it), into the scratch
-    densities ``a``, ``b`` (one entry per face node)."""
-    ny2 = out.shape[2] + 2
-    nz2 = out.shape[3] + 2
-    nn = mode.shape[0]
-    for n in range(nn):
-        a[n] = 0.0
-        b[n] = 0.0
-    for q in range(plane.shape[0]):
-        row = F2[plane[q]]
-        o = offset[q]
-        for n in range(nn):
-            if mode[n] == 3:
-                rf = ((fi[n] + 1) * ny2 + (fj[n] + 1)) * nz2 + fk[n] + 1
-                rff = ((gi[n] + 1) * ny2 + (gj[n] + 1)) * nz2 + gk[n] + 1
-                a[n] += row[rf + o]
-                b[n] += row[rff + o]
-    for n in range(nn):
-        m = mode[n]
-        if m == 0 or m == 3:
-            scale = 1.0
-            if m == 3:
-                scale = rhob[n] / (2.0 * a[n] - b[n])
-            for c in range(3):
-                out[c, ni[n], nj[n], nk[n]] = ub[n, c] * scale
-        else:
-            for c in range(3):
-                out[c, ni[n], nj[n], nk[n]] = out[c, fi[n], fj[n], fk[n]]
+    """Velocity of ``solver`` into ``out`` (3, nx, ny, nz), on ``box = ((lo0, hi0), (lo1,
+    hi1), (lo2, hi2))`` or everywhere: :meth:`flow_lbm.interface.FlowSolverInterface.velocity_box`."""
+    return solver.velocity_box(out, box)
 
 
 @njit(cache=True)
@@ -668,10 +510,11 @@ class FlowParticipant(Participant):
 
     # ------------------------------------------------------------------ set-up
     def _build(self, threads):
-        from flow_lbm.boundaries import Inlet
-        from flow_lbm.solver import FlowSolver
-
+        """The scene's solver, of storage ``flow.storage``, through
+        :func:`flow_lbm.parallel.make_solver` (one process: a coupled participant is not
+        decomposed)."""
         c = self.cfg
+        FlowSolver = functools.partial(make_solver, storage=c.storage)
         common = dict(collision=c.collision, magic=c.resolved_magic, force_field=True,
                       threads=c.threads or threads, force_magic=c.resolved_membrane_magic)
         if c.scene == "shear":
@@ -689,8 +532,6 @@ class FlowParticipant(Participant):
                            body_force=c.body_force, **common)
             self.periodic = (True, True, True)
         else:
-            from flow_lbm.crossslot import crossslot
-
             self._cs = cs = crossslot(c.resolution, c.arm_length, c.crossslot_u_mean(),
                                       c.wall_offset)
             if tuple(cs.shape) != self.shape:  # pragma: no cover - guards the formula above
@@ -703,8 +544,6 @@ class FlowParticipant(Participant):
 
     def initialize(self, context, inputs):
         self.context = context
-        from flow_lbm.ib import Support
-
         self.solver = s = self._build(context.threads)
         self.fluid = ~s.solid
         self.ib_mask = None if not s.solid.any() else self.fluid
@@ -728,13 +567,11 @@ class FlowParticipant(Participant):
         self.step_count = 0
         self.max_speed = 0.0
         self.spread_total = np.zeros(3)
-        macroscopic_velocity(s, self.u)
+        s.velocity_box(self.u)
         self.max_speed = self._scan(self.u, None, 0, "flow velocity")
         self.next_check = self._interval(self.max_speed)
         self.writer = None
         if self.cfg.output_every and context.out_dir is not None:
-            from runtime.output import RunWriter, resume_run_writer
-
             if context.restart_step is None:
                 self.writer = RunWriter(context.out_dir, "flow")
                 self._write(0)
@@ -798,12 +635,9 @@ class FlowParticipant(Participant):
         other key, other lattice, unreadable) or "not saved (not finite)", with the cache
         folder ``path`` and the ``key`` hash. The cached state is the populations and the
         time step (the force field is zero and there is no tau field during the spin-up)."""
-        from runtime.checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
-        from flow_lbm.background import DEFAULT_DIR, key_hash
-
         c, s = self.cfg, self.solver
         n = c.spinup_steps
-        use = (self._cs is not None and n > 0 and hasattr(s, "_buf")
+        use = (self._cs is not None and n > 0
                and (c.background == "on" or (c.background == "auto" and n >= BACKGROUND_MIN_STEPS)))
         if not use:
             self._perturb()
@@ -820,7 +654,7 @@ class FlowParticipant(Participant):
                 pop = arrays["populations"]
                 if meta.get("key") != json.loads(json.dumps(key)):
                     why = "its key differs"
-                elif pop.shape != s._buf.shape or pop.dtype != s._buf.dtype:
+                elif (pop.shape, pop.dtype) != s.state_layout():
                     why = "its populations do not match the lattice"
                 else:
                     s.load_state({"populations": pop, "time_step": arrays["time_step"]})
@@ -846,9 +680,7 @@ class FlowParticipant(Participant):
     def _levels_mass(s):
         """Whether no opening of ``s`` fixes the density (all mass-flux / velocity
         openings), so the mass needs levelling, and the layout allows it."""
-        mode = s._planes_bc.mode if len(getattr(s, "_pl_inlet", ())) else np.zeros(0)
-        return (len(mode) > 0 and bool(np.all((mode == 0) | (mode == 3)))
-                and getattr(s, "can_level_mass", False))
+        return bool(s.needs_mass_levelling() and s.can_level_mass)
 
     def _spin_steps(self, n):
         """``n`` flow-only spin-up steps, the velocity checked for a blow-up (``|u| <``
@@ -860,7 +692,7 @@ class FlowParticipant(Participant):
             return
         s = self.solver
         u = np.zeros((3,) + self.shape)
-        macroscopic_velocity(s, u)
+        s.velocity_box(u)
         what = "flow velocity (spin-up)"
         speed = self._scan(u, None, s.time_step, what)
         context = getattr(self, "context", None)
@@ -870,7 +702,7 @@ class FlowParticipant(Participant):
             m = min(n, self._interval(speed))
             # the last collision writes the velocity it used: no separate pass
             self._step_solver(m, velocity_out=u)
-            face_velocity(s, u)
+            s.face_velocity(u)
             n -= m
             done += m
             speed = self._scan(u, None, s.time_step - 1, what)
@@ -932,8 +764,6 @@ class FlowParticipant(Participant):
 
     def _box(self, x):
         """Index box covering the delta supports of points ``x`` (:func:`support_box`)."""
-        from flow_lbm.ib import KERNELS
-
         return support_box(x, KERNELS[self.cfg.kernel].width, self.shape, self.periodic)
 
     def _contrast(self, x):
@@ -945,17 +775,15 @@ class FlowParticipant(Participant):
         box (reset to outside / ``tau_out``) and the current one (flags and tau computed)
         can change. The first call, and the first after a restore, reset the whole lattice
         once (``self.contrast_box`` None)."""
-        from runtime.geometry import inside_flags_box, mesh_box
-
         t0 = time.perf_counter()
         s = self.solver
         tau_out = self.cfg.tau
         tau_in = 0.5 + self.cfg.viscosity_ratio * (tau_out - 0.5)
         if self.inside is None:
             self.inside = np.zeros(self.shape, dtype=bool)
-        if s._tau_field is None:
+        if s.tau_field is None:
             s.set_tau(np.full(self.shape, tau_out))
-        self.tau_field = s._tau_field
+        self.tau_field = s.tau_field
         old = self.contrast_box
         if old is None:
             old = tuple((0, n) for n in self.shape)
@@ -971,7 +799,7 @@ class FlowParticipant(Participant):
         """Node velocities at ``x``, the points of the last :meth:`_update_support`, from the
         velocity after the step on the box around them (``self.box``)."""
         t0 = time.perf_counter()
-        macroscopic_velocity(self.solver, self.u_after, self.box)
+        self.solver.velocity_box(self.u_after, self.box)
         t1 = time.perf_counter()
         self.support.interpolate(self.u_after, out=self.un)
         t2 = time.perf_counter()
@@ -1008,12 +836,12 @@ class FlowParticipant(Participant):
             self.timings["slot"] += t1 - t0  # waiting for the reader to free the slot
             t0 = t1
             self._step_solver(1, velocity_out=self.u)
-            face_velocity(s, self.u)  # the openings' prescribed values, as before the step
+            s.face_velocity(self.u)  # the openings' prescribed values, as before the step
         elif self.step_count + 1 >= self.next_check:
             # a blow-up check: the collision writes the velocity it uses (three stores per
             # node) for the check instead of a separate pass over the populations after it
             self._step_solver(1, velocity_out=self.u)
-            face_velocity(s, self.u)
+            s.face_velocity(self.u)
         else:
             self._step_solver(1)
         self.timings["lbm"] += time.perf_counter() - t0
@@ -1022,13 +850,13 @@ class FlowParticipant(Participant):
         check = self.step_count >= self.next_check
         if not self.velocity_read and (refresh or not have_membrane):
             t0 = time.perf_counter()
-            macroscopic_velocity(s, self.u)
+            s.velocity_box(self.u)
             self.timings["velocity"] += time.perf_counter() - t0
         if check:
             self._check(step)
         if self.writer is not None and (self.step_count % self.cfg.output_every == 0
                                         or self.step_count == self.context.nsteps):
-            macroscopic_velocity(s, self.u_after)
+            s.velocity_box(self.u_after)
             self._write(self.step_count, self.u_after)
         out = {"flow.velocity": self.u}
         if have_membrane:

@@ -3,7 +3,8 @@
 Populations live in one aligned buffer, one padded 3-D plane (nx+2, ny+2, nz+2) per
 velocity (one ghost layer), each plane's start offset by 64 bytes from a 4 KiB multiple so
 the 19 streams do not collide in the same cache sets. The step uses the AA access pattern
-(one buffer, updated in place; even and odd steps differ): see :mod:`flow_lbm.kernels._bulk`.
+(one buffer, updated in place; even and odd steps differ): see :func:`flow_lbm.kernels.bulk_kernel`
+(generated from :mod:`flow_lbm.kernels._generate` when first needed, into ``build/generated/``).
 After the bulk kernel, small kernels fill the wall links (Bouzidi), the inlet/outlet faces
 (non-equilibrium extrapolation) and the periodic ghost layers.
 """
@@ -12,24 +13,44 @@ from __future__ import annotations
 
 import numpy as np
 
+from runtime.errors import InstabilityError
 from runtime.numba_env import numba_threads
 
 from .boundaries import padded_flat, plane_nodes, prepare_links, prepare_planes
-from .collision import WALL_MAGIC, get_collision
+from .collision import WALL_MAGIC, equilibrium, get_collision
 from .geometry import BoundaryLinks
 from .kernels import (bouzidi_fill, bouzidi_fill_par, bulk_kernel, copy_entries, ghost_fill, ghost_fold,
                       nee_fill, nee_fill_par)
 from .lattice import D3Q19
+from .moments import face_kernel, parity_planes, velocity_box_dense
 
 __all__ = ["FlowSolver"]
 
 _L = D3Q19
 
 
-def _errors():
-    from runtime.errors import InstabilityError
+def boundary_setup(inlets, outlets, boundary_links, shape, periodic, solid, dtype):
+    """What every storage and decomposition builds its boundaries from: the inlet/outlet
+    arrays (:func:`flow_lbm.boundaries.prepare_planes`, padded dense indices), the mask of
+    their face nodes, and the wall links that do not start on a face node (refused when one
+    starts at a solid node).
 
-    return InstabilityError
+    Returns
+    -------
+    (PlaneArrays, ndarray bool (nx, ny, nz), BoundaryLinks)
+    """
+    pbc = prepare_planes(inlets, outlets, shape, periodic, solid, dtype)
+    plane_mask = np.zeros(shape, bool)
+    if len(pbc.nodes):
+        plane_mask[tuple(pbc.nodes.T)] = True
+    links = boundary_links
+    if links is None:
+        links = BoundaryLinks(np.zeros((0, 3), np.int64), np.zeros(0, np.int64), np.zeros(0))
+    keep = ~plane_mask[tuple(links.nodes.T)] if len(links) else np.zeros(0, bool)
+    links = links.select(keep)
+    if len(links) and solid[tuple(links.nodes.T)].any():
+        raise ValueError("boundary_links: a link starts at a solid node")
+    return pbc, plane_mask, links
 
 
 class FlowSolver:
@@ -67,6 +88,8 @@ class FlowSolver:
         after each :meth:`step`.
     """
 
+    storage = "dense"
+    """Population storage (:mod:`flow_lbm.interface`): one padded plane per velocity."""
     SMALL = 65536
     PARALLEL_FILL = 20000
     MAGIC_MARGIN = 8
@@ -79,13 +102,7 @@ class FlowSolver:
                  body_force=(0.0, 0.0, 0.0), force_field=False, tau_field=None, threads=None,
                  force_magic=None, wall_scheme="cli"):
         self._set_parameters(shape, tau, collision, magic, dtype, solid, periodic, threads)
-        self.force_magic = None
-        if force_magic is not None:
-            if not force_field or self.model.kernel_key != "trt":
-                raise ValueError("force_magic: needs collision='trt' and force_field=True")
-            if not float(force_magic) > 0:
-                raise ValueError(f"force_magic: the TRT parameter must be > 0, got {force_magic}")
-            self.force_magic = float(force_magic)
+        self._set_force_magic(force_magic, force_field)
         nx, ny, nz = self.shape
         self.lattice_updates_per_step = int(self._mask.sum())
         self.body_force = np.asarray(body_force, dtype=float).reshape(3)
@@ -109,28 +126,10 @@ class FlowSolver:
             self.set_tau(tau_field)
 
         # boundaries
-        self._planes_bc = prepare_planes(inlets, outlets, self.shape, self.periodic, self.solid, self.dtype)
-        plane_mask = np.zeros(self.shape, bool)
-        if len(self._planes_bc.nodes):
-            plane_mask[tuple(self._planes_bc.nodes.T)] = True
-        self._plane_mask = plane_mask
-        pbc = self._planes_bc
-        self._pl_nodes = tuple(pbc.nodes.T)
-        self._pl_f = tuple(np.array(np.unravel_index(pbc.pf, self._pshape)) - 1)
-        self._pl_ff = tuple(np.array(np.unravel_index(pbc.pff, self._pshape)) - 1)
-        self._pl_inlet = pbc.mode == 0
-        links = boundary_links
-        if links is None:
-            links = BoundaryLinks(np.zeros((0, 3), np.int64), np.zeros(0, np.int64), np.zeros(0))
-        keep = ~plane_mask[tuple(links.nodes.T)] if len(links) else np.zeros(0, bool)
-        links = links.select(keep)
-        if len(links) and self.solid[tuple(links.nodes.T)].any():
-            raise ValueError("boundary_links: a link starts at a solid node")
-        self.links = links
-        self._links = prepare_links(links, self.shape, self.periodic, self.solid, self.dtype,
+        self._planes_bc = self._set_boundaries(inlets, outlets, boundary_links)
+        self._links = prepare_links(self.links, self.shape, self.periodic, self.solid, self.dtype,
                                     scheme=wall_scheme)
         self._check_open_faces()
-        self._report_mask = ~self.solid & ~plane_mask
         self._opp = _L.opposite.copy()
         self._c = _L.c.copy()
         self._w = _L.w.copy()
@@ -138,11 +137,26 @@ class FlowSolver:
                         np.nonzero(_L.c[:, a] == -1)[0].astype(np.int64)) for a in range(3)]
         self._zfill = self.periodic[2]
         self._touch = self._touch_up_entries() if self._zfill else (np.zeros(0, np.int64),) * 3
+        self._init_magic_region()
+        self.initialize()
+
+    def _set_force_magic(self, force_magic, force_field):
+        """Validate and store ``force_magic`` (TRT with a force field only)."""
+        self.force_magic = None
+        if force_magic is not None:
+            if not force_field or self.model.kernel_key != "trt":
+                raise ValueError("force_magic: needs collision='trt' and force_field=True")
+            if not float(force_magic) > 0:
+                raise ValueError(f"force_magic: the TRT parameter must be > 0, got {force_magic}")
+            self.force_magic = float(force_magic)
+
+    def _init_magic_region(self, allowed=None):
+        """:attr:`magic_region` all 0 and the nodes that may take ``force_magic``
+        (``allowed``, default :meth:`_force_magic_allowed`), with ``force_magic`` only."""
         if self.force_magic is not None:
             self.magic_region = np.zeros(self.shape, np.uint8)
-            self._magic_ok = self._force_magic_allowed()
+            self._magic_ok = self._force_magic_allowed() if allowed is None else allowed
             self._magic_box = None
-        self.initialize()
 
     def _force_magic_allowed(self):
         """uint8 (nx, ny, nz): 1 at fluid nodes farther than :attr:`MAGIC_WALL_LAYERS` - 1
@@ -189,6 +203,25 @@ class FlowSolver:
         self._magic_box = new
 
     # ------------------------------------------------------------------ set-up helpers
+    def _set_boundaries(self, inlets, outlets, boundary_links):
+        """The openings and wall links every storage shares (:func:`boundary_setup`): sets
+        ``links``, the face-node mask and indices, the report mask; returns the opening
+        arrays in padded dense indices."""
+        pbc, plane_mask, links = boundary_setup(inlets, outlets, boundary_links, self.shape, self.periodic,
+                                                self.solid, self.dtype)
+        self._plane_mask = plane_mask
+        pshape = tuple(n + 2 for n in self.shape)
+        self._pl_nodes = tuple(pbc.nodes.T)
+        self._pl_f = tuple(np.array(np.unravel_index(pbc.pf, pshape)) - 1)
+        self._pl_ff = tuple(np.array(np.unravel_index(pbc.pff, pshape)) - 1)
+        self._pl_inlet = pbc.mode == 0
+        self._pl_mode = pbc.mode
+        self._pl_velocity = None  # face-velocity tables, built on first use
+        self._planes_padded = pbc  # in padded dense indices, whatever the storage maps them to
+        self.links = links
+        self._report_mask = ~self.solid & ~plane_mask
+        return pbc
+
     def _set_parameters(self, shape, tau, collision, magic, dtype, solid, periodic, threads):
         """Validate and store the parameters every storage layout shares."""
         self.shape = tuple(int(n) for n in shape)
@@ -321,8 +354,6 @@ class FlowSolver:
         """
         if self.time_step % 2:
             raise RuntimeError("initialize: only at an even time step")
-        from .collision import equilibrium
-
         rho = np.broadcast_to(np.asarray(density, dtype=float), self.shape)
         u = np.zeros((3,) + self.shape)
         if velocity is not None:
@@ -382,6 +413,95 @@ class FlowSolver:
             out[...] = u
             return out
         return u
+
+    # ------------------------------------------------------------------ fields for a partner
+    @property
+    def tau_field(self):
+        """The relaxation time per node (nx, ny, nz) the next step reads, writable in place
+        (the viscosity contrast updates it on the membrane's box), or None (scalar tau)."""
+        return self._tau_field
+
+    def _force_arrays(self):
+        """The force field, or zeros of its shape (kept) when built without one."""
+        if self.force is not None:
+            return self.force
+        if getattr(self, "_zero_force", None) is None:
+            self._zero_force = np.zeros((3,) + self.shape, self.dtype)
+        return self._zero_force
+
+    def velocity_box(self, out, box=None):
+        """:meth:`velocity` into ``out`` (float64 (3, nx, ny, nz)) on ``box = ((lo0, hi0),
+        (lo1, hi1), (lo2, hi2))`` or everywhere (None), in one numba pass over the box
+        (:func:`flow_lbm.moments.velocity_box_dense`) and the opening face nodes when the box
+        reaches the lattice's faces. Equal to :meth:`velocity` to round-off (tested)."""
+        plane, offset = parity_planes(self.time_step, self.shape)
+        f = self._force_arrays()
+        b = self.body_force
+        whole = box is None
+        if whole:
+            box = tuple((0, n) for n in self.shape)
+        F2 = self._F2
+        planes = [F2[plane[q]] for q in range(_L.q)]
+        velocity_box_dense(*planes, offset, f[0], f[1], f[2], float(b[0]), float(b[1]), float(b[2]),
+                           self._mask, box[0][0], box[0][1], box[1][0], box[1][1], box[2][0], box[2][1], out)
+        # opening face nodes lie on the lattice's outer planes: a box off them has none
+        if whole or any(lo == 0 or hi == n for (lo, hi), n in zip(box, self.shape)):
+            self.face_velocity(out)
+        return out
+
+    def _pop_index(self, nodes):
+        """Flat index within a population row of the lattice positions ``nodes`` (m, 3),
+        unpadded, possibly one step beyond a face (dense: the padded index, ghosts included)."""
+        return padded_flat(nodes, self.shape)
+
+    def _face_tables(self):
+        """(slot, index of f_i at the inner node f, at ff) of the face-velocity kernel at this
+        parity, and its fixed arguments; built once per parity."""
+        if self._pl_velocity is None:
+            f = np.stack(self._pl_f, 1).astype(np.int64)
+            ff = np.stack(self._pl_ff, 1).astype(np.int64)
+            m = len(f)
+            tables = []
+            for parity in (0, 1):
+                plane, _ = parity_planes(parity, self.shape)
+                # f_i of node x lives in slot plane[i] at x (even) or at x - c_i (odd)
+                shift = _L.c if parity else np.zeros_like(_L.c)
+                idx_f = np.stack([self._pop_index(f - shift[q]) for q in range(_L.q)]).astype(np.int64)
+                idx_ff = np.stack([self._pop_index(ff - shift[q]) for q in range(_L.q)]).astype(np.int64)
+                tables.append((plane, np.ascontiguousarray(idx_f), np.ascontiguousarray(idx_ff)))
+            pb = self._planes_bc
+            fixed = (np.ascontiguousarray(self._pl_mode), np.ascontiguousarray(pb.ub, dtype=np.float64),
+                     np.ascontiguousarray(pb.rhob, dtype=np.float64),
+                     *(np.ascontiguousarray(v) for v in (*self._pl_nodes, *self._pl_f)))
+            self._pl_velocity = (tables, fixed, (np.empty(m), np.empty(m)))
+        tables, fixed, scratch = self._pl_velocity
+        return tables[self.time_step % 2], fixed, scratch
+
+    def face_velocity(self, out):
+        """The inlet/outlet face nodes of ``out`` as :meth:`velocity` reports them now (the
+        prescribed opening velocities, or the inner node's for pressure / extrapolation
+        outlets, which must be in ``out`` already); nothing else is touched."""
+        if len(self._pl_mode):
+            (plane, idx_f, idx_ff), fixed, scratch = self._face_tables()
+            mode, ub, rhob, ni, nj, nk, fi, fj, fk = fixed
+            face_kernel(self._F2, plane, idx_f, idx_ff, mode, ub, rhob, ni, nj, nk, fi, fj, fk, out, *scratch)
+        return out
+
+    def opening_nodes(self):
+        """``(faces, inner)``: index tuples ``(i, j, k)`` of the inlet/outlet face nodes and of
+        the inner node each one extrapolates from (copies)."""
+        return tuple(v.copy() for v in self._pl_nodes), tuple(v.copy() for v in self._pl_f)
+
+    def needs_mass_levelling(self):
+        """Whether the lattice has openings and none fixes the density (velocity or mass-flux
+        openings everywhere), so the interior mass drifts unless :meth:`level_mass` holds it."""
+        mode = self._pl_mode
+        return bool(len(mode) > 0 and np.all((mode == 0) | (mode == 3)))
+
+    def state_layout(self):
+        """``(shape, dtype)`` of ``state_arrays()["populations"]`` (what a saved state must
+        match: the whole padded buffer of this lattice and precision)."""
+        return self._buf.shape, self._buf.dtype
 
     def mass(self):
         """Total mass over the fluid nodes (inlet/outlet face nodes count their BC density)."""
@@ -483,7 +603,7 @@ class FlowSolver:
         bad = ~(np.isfinite(rho) & np.isfinite(u).all(axis=0)) & ~self.solid
         if bad.any():
             node = tuple(int(v) for v in np.argwhere(bad)[0])
-            raise _errors()("flow_lbm: non-finite density/velocity", self.time_step, f"node {node}",
+            raise InstabilityError("flow_lbm: non-finite density/velocity", self.time_step, f"node {node}",
                             f"{int(bad.sum())} bad nodes")
 
     # ------------------------------------------------------------------ stepping
@@ -507,6 +627,11 @@ class FlowSolver:
             args += (s(self.model.rates(self.tau, self.force_magic)[1]), s(self.force_magic),
                      self.magic_region)
         return (self.model.kernel_key, fmode, tmode), args
+
+    def _bulk_kernels(self, key, velocity=False):
+        """(even, odd) bulk kernels of this storage for ``key`` of :meth:`_bulk_args`."""
+        return (bulk_kernel("even", *key, self._dt, velocity=velocity),
+                bulk_kernel("odd", *key, self._dt, velocity=velocity))
 
     def step(self, n=1, velocity_out=None):
         """Advance ``n`` time steps.
@@ -547,12 +672,10 @@ class FlowSolver:
 
     def _step(self, n, velocity_out=None):
         key, args = self._bulk_args()
-        even = bulk_kernel("even", *key, self._dt)
-        odd = bulk_kernel("odd", *key, self._dt)
+        even, odd = self._bulk_kernels(key)
         if velocity_out is not None:
             uargs = args + (velocity_out[0], velocity_out[1], velocity_out[2])
-            even_u = bulk_kernel("even", *key, self._dt, velocity=True)
-            odd_u = bulk_kernel("odd", *key, self._dt, velocity=True)
+            even_u, odd_u = self._bulk_kernels(key, velocity=True)
         pshape = self._pshape
         la, pb = self._links, self._planes_bc
         has_links, has_planes = len(la.dirs) > 0, len(pb.pb) > 0

@@ -1,9 +1,10 @@
 """Sparse fluid storage: only the fluid nodes are stored and updated (fluid runs with offsets).
 
-:class:`SparseFlowSolver` has the public API of :class:`flow_lbm.solver.FlowSolver` (it is a
-subclass: ``step``, ``density``, ``velocity``, ``mass``, ``populations``, ``initialize``,
-``set_tau``, ``state_arrays`` / ``load_state``, ``check_finite``, ``force``, ``solid``) and the
-same physics: the collision registry's generated kernels (:mod:`flow_lbm.sparse_kernels`,
+:class:`SparseFlowSolver` provides :class:`flow_lbm.interface.FlowSolverInterface` (it is a
+subclass of :class:`flow_lbm.solver.FlowSolver`; the box velocity, the collision's velocity
+for ``step(velocity_out=...)`` and the opening faces are read from the runs by the kernels of
+:mod:`flow_lbm.moments`, in the dense kernels' arithmetic) and the same physics (the
+membrane's second magic parameter, ``force_magic``, included): the collision registry's generated kernels (:mod:`flow_lbm.sparse_kernels`,
 rewritten line for line from the dense generator), Guo forcing, a relaxation time per node,
 Bouzidi wall links and non-equilibrium-extrapolation inlets/outlets (the dense solver's own
 fill kernels and index builders, :mod:`flow_lbm.boundaries`, with the indices mapped to
@@ -39,11 +40,11 @@ import numpy as np
 
 from runtime.numba_env import numba_threads
 
-from .boundaries import padded_flat, prepare_links, prepare_planes
-from .collision import WALL_MAGIC, equilibrium, get_collision
-from .geometry import BoundaryLinks
+from .boundaries import padded_flat, prepare_links
+from .collision import WALL_MAGIC, equilibrium
 from .kernels import bouzidi_fill, bouzidi_fill_par, nee_fill, nee_fill_par
 from .lattice import D3Q19
+from .moments import collision_velocity_sparse, velocity_runs_sparse, zero_solid_box
 from .solver import FlowSolver
 from .sparse_kernels import sparse_bulk_kernel
 
@@ -92,8 +93,10 @@ class SparseFlowSolver(FlowSolver):
 
     def __init__(self, shape, tau, collision="bgk", magic=WALL_MAGIC, dtype=np.float64, solid=None,
                  boundary_links=None, periodic=(True, True, True), inlets=(), outlets=(),
-                 body_force=(0.0, 0.0, 0.0), force_field=False, tau_field=None, threads=None):
+                 body_force=(0.0, 0.0, 0.0), force_field=False, tau_field=None, threads=None,
+                 force_magic=None, wall_scheme="cli"):
         self._set_parameters(shape, tau, collision, magic, dtype, solid, periodic, threads)
+        self._set_force_magic(force_magic, force_field)
         self.body_force = np.asarray(body_force, dtype=float).reshape(3)
         self._pshape = tuple(n + 2 for n in self.shape)
         self._dummy1 = np.zeros(1, dtype=self.dtype)
@@ -101,28 +104,14 @@ class SparseFlowSolver(FlowSolver):
         self._tau_field = None
         if tau_field is not None:
             self.set_tau(tau_field)
+        if self.force_magic is not None:
+            self._check_fieldlam()
 
         # boundaries, in the dense solver's padded indices first (same builders, same checks)
-        pbc = prepare_planes(inlets, outlets, self.shape, self.periodic, self.solid, self.dtype)
-        plane_mask = np.zeros(self.shape, bool)
-        if len(pbc.nodes):
-            plane_mask[tuple(pbc.nodes.T)] = True
-        self._plane_mask = plane_mask
-        self._pl_nodes = tuple(pbc.nodes.T)
-        self._pl_f = tuple(np.array(np.unravel_index(pbc.pf, self._pshape)) - 1)
-        self._pl_ff = tuple(np.array(np.unravel_index(pbc.pff, self._pshape)) - 1)
-        self._pl_inlet = pbc.mode == 0
-        links = boundary_links
-        if links is None:
-            links = BoundaryLinks(np.zeros((0, 3), np.int64), np.zeros(0, np.int64), np.zeros(0))
-        keep = ~plane_mask[tuple(links.nodes.T)] if len(links) else np.zeros(0, bool)
-        links = links.select(keep)
-        if len(links) and self.solid[tuple(links.nodes.T)].any():
-            raise ValueError("boundary_links: a link starts at a solid node")
-        self.links = links
-        dense_links = prepare_links(links, self.shape, self.periodic, self.solid, self.dtype)
+        pbc = self._set_boundaries(inlets, outlets, boundary_links)
+        dense_links = prepare_links(self.links, self.shape, self.periodic, self.solid, self.dtype,
+                                    scheme=wall_scheme)
         self._check_open_faces()
-        self._report_mask = ~self.solid & ~plane_mask
         self._opp = _L.opposite.copy()
         self._c = _L.c.copy()
         self._w = _L.w.copy()
@@ -130,7 +119,17 @@ class SparseFlowSolver(FlowSolver):
         self._build_nodes()
         self._links = self._map_fields(dense_links, lambda name, v: name != "dirs" and v.ndim == 1)
         self._planes_bc = self._map_fields(pbc, lambda name, v: name in _PLANE_INDEX)
+        self._init_magic_region()
         self.initialize()
+
+    def _check_fieldlam(self):
+        """Refuse ``force_magic`` while the sparse kernels have no ``"fieldlam"`` variant."""
+        tmode = "field" if self._tau_field is not None else "scalar"
+        try:
+            sparse_bulk_kernel("even", "trt", "fieldlam", tmode, self._dt)
+        except (KeyError, ImportError) as exc:
+            raise ValueError("force_magic: the sparse storage has no 'fieldlam' bulk kernel "
+                             f"(flow_lbm.sparse_kernels: {exc}); use the dense storage") from None
 
     # ------------------------------------------------------------------ set-up
     def _build_nodes(self):
@@ -176,6 +175,11 @@ class SparseFlowSolver(FlowSolver):
         self.offsets = np.ascontiguousarray((nb[:, starts] - slot[starts]).T.astype(np.int64)).view(np.uint64)
         self.fluid_slots = slot
         self.lin = lin
+        # the node of each run's first slot (box velocity); a run never leaves its z row
+        self._runpos = np.ascontiguousarray(np.stack(np.unravel_index(lin[starts], self.shape), 1).astype(np.int64))
+        if np.any(self._runpos[:, 2] + lengths > self.shape[2]):  # pragma: no cover - by construction
+            raise RuntimeError("sparse storage: a run crosses a z row")
+        self._solid_lin = np.flatnonzero(self.solid.reshape(-1)).astype(np.int64)
         isz = self.dtype.itemsize
         stride = -(-total * isz // 4096) * 4096 // isz + 64 // isz  # see flow_lbm.solver
         raw = np.zeros(_L.q * stride + 64 // isz, dtype=self.dtype)
@@ -212,6 +216,60 @@ class SparseFlowSolver(FlowSolver):
             out[f.name] = v
         return type(arrays)(**out)
 
+    def _pop_index(self, nodes):
+        """Storage slot of the lattice positions ``nodes`` (m, 3), unpadded, possibly one step
+        beyond a face (periodic axes wrapped, as the storage holds no ghost copies)."""
+        x = np.array(nodes, dtype=np.int64)
+        for a in range(3):
+            if self.periodic[a]:
+                x[:, a] %= self.shape[a]
+        return self._slot(padded_flat(x, self.shape))
+
+    def _parity_cols(self):
+        """(slot of f_i, column of :attr:`offsets` towards where it lives or -1) at this parity:
+        even slot i at x, odd slot ibar at x - c_i = x + c_ibar."""
+        if self.time_step % 2 == 0:
+            return np.arange(_L.q, dtype=np.int64), np.full(_L.q, -1, dtype=np.int64)
+        opp = _L.opposite.astype(np.int64)
+        return opp, opp
+
+    # ------------------------------------------------------------------ fields for a partner
+    def velocity_box(self, out, box=None):
+        """:meth:`FlowSolver.velocity_box` over the fluid runs
+        (:func:`flow_lbm.moments.velocity_runs_sparse`: the dense kernel's arithmetic, so the
+        same bits); solid nodes of the box get 0."""
+        plane, col = self._parity_cols()
+        f = self._force_arrays().reshape(3, -1)
+        b = self.body_force
+        whole = box is None
+        if whole:
+            box = tuple((0, n) for n in self.shape)
+        lims = (box[0][0], box[0][1], box[1][0], box[1][1], box[2][0], box[2][1])
+        zero_solid_box(self._mask, *lims, out)
+        velocity_runs_sparse(*(self._rows[q] for q in plane), self.runs, self.offsets, col, self._runpos,
+                             f[0], f[1], f[2], float(b[0]), float(b[1]), float(b[2]), *lims, out)
+        if whole or any(lo == 0 or hi == n for (lo, hi), n in zip(box, self.shape)):
+            self.face_velocity(out)
+        return out
+
+    def _collision_velocity(self, out):
+        """The velocity the next collision uses into ``out`` (3, nx, ny, nz), as the dense
+        fused kernel writes it (:func:`flow_lbm.moments.collision_velocity_sparse`), 0 at solid
+        nodes."""
+        plane, col = self._parity_cols()
+        s = self._scal
+        b = self.body_force
+        if self.force is not None:
+            f = self.force.reshape(3, -1)
+            fx, fy, fz, usef = f[0], f[1], f[2], True
+        else:
+            fx = fy = fz = self._dummy1
+            usef = False
+        flat = out.reshape(3, -1)
+        collision_velocity_sparse(*(self._rows[q] for q in plane), self.runs, self.offsets, col, fx, fy, fz,
+                                  s(b[0]), s(b[1]), s(b[2]), usef, s(0.5), s(1.0), flat[0], flat[1], flat[2])
+        flat[:, self._solid_lin] = 0.0
+
     # ------------------------------------------------------------------ state
     def _views(self):
         """The pre-collision populations f_i(x, t) as 19 dense (nx, ny, nz) arrays (0 at solid
@@ -247,7 +305,7 @@ class SparseFlowSolver(FlowSolver):
     # ------------------------------------------------------------------ stepping
     def _bulk_args(self):
         if self.force is not None:
-            fmode = "field"
+            fmode = "field" if self.force_magic is None else "fieldlam"
         elif np.any(self.body_force != 0):
             fmode = "uniform"
         else:
@@ -263,20 +321,40 @@ class SparseFlowSolver(FlowSolver):
         s = self._scal
         args = (*self._rows, self.runs, self.offsets, fx, fy, fz, tf, len(self.runs), s(wa), s(wb), s(self.magic),
                 s(self.body_force[0]), s(self.body_force[1]), s(self.body_force[2]))
+        if fmode == "fieldlam":
+            args += (s(self.model.rates(self.tau, self.force_magic)[1]), s(self.force_magic),
+                     self.magic_region.reshape(-1))
         return (self.model.kernel_key, fmode, tmode), args
 
-    def step(self, n=1):
-        """Advance ``n`` time steps."""
+    def _bulk_kernels(self, key, velocity=False):
+        """(even, odd) sparse bulk kernels for ``key`` of :meth:`_bulk_args` (no fused velocity
+        output: see :meth:`_collision_velocity`)."""
+        if velocity:
+            raise NotImplementedError("sparse bulk kernels have no velocity output")
+        return sparse_bulk_kernel("even", *key, self._dt), sparse_bulk_kernel("odd", *key, self._dt)
+
+    def step(self, n=1, velocity_out=None):
+        """Advance ``n`` time steps; ``velocity_out`` as :meth:`FlowSolver.step` (here one
+        velocity pass before the last step, in the fused kernel's arithmetic: the same bits)."""
         threads = self.threads
         if threads is None and self.n_fluid < self.SMALL:
             threads = 1
+        n = int(n)
+        if velocity_out is not None:
+            velocity_out = self._check_velocity_out(velocity_out)
         with numba_threads(threads):
-            self._step(int(n))
+            if velocity_out is None or n < 1:
+                self._step(n)
+            else:
+                self._step(n - 1)
+                self._collision_velocity(velocity_out)
+                self._step(1)
 
     def _step(self, n):
+        if n < 1:
+            return
         key, args = self._bulk_args()
-        even = sparse_bulk_kernel("even", *key, self._dt)
-        odd = sparse_bulk_kernel("odd", *key, self._dt)
+        even, odd = self._bulk_kernels(key)
         la, pb = self._links, self._planes_bc
         has_links, has_planes = len(la.dirs) > 0, len(pb.pb) > 0
         bz = bouzidi_fill_par if len(la.dirs) > self.PARALLEL_FILL else bouzidi_fill

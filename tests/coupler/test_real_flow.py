@@ -160,7 +160,7 @@ def test_velocity_kernel_equals_the_solver_velocity_at_mass_flux_faces(rng):
     (not the extrapolated inner velocity): equal everywhere to round-off, both parities."""
     p = FlowParticipant(crossslot_flow())
     s = p._build(1)
-    assert np.all(s._planes_bc.mode == 3)
+    assert s.needs_mass_levelling()  # mass-flux openings everywhere: no density fixed
     s.step(30)
     s.force[...] = 1e-5 * rng.standard_normal(s.force.shape) * ~s.solid
     u = np.zeros((3,) + s.shape)
@@ -169,8 +169,9 @@ def test_velocity_kernel_equals_the_solver_velocity_at_mass_flux_faces(rng):
         macroscopic_velocity(s, u)
         v = s.velocity()
         np.testing.assert_allclose(u, v, rtol=0, atol=1e-15)
-        faces = (slice(None),) + s._pl_nodes
-        inner = (slice(None),) + s._pl_f
+        nodes, inner_nodes = s.opening_nodes()
+        faces = (slice(None),) + nodes
+        inner = (slice(None),) + inner_nodes
         assert np.abs(v[faces] - v[inner]).max() > 1e-6  # the face value is not the inner one
 
 

@@ -256,7 +256,7 @@ def test_solver_class_picks_storage_and_decomposition():
     assert solver_class(None, "dense", _FakeComm(0, 1)) is FlowSolver
     dist = solver_class(None, "dense", _FakeComm(1, 2))
     assert dist.func is DistributedFlowSolver and dist.keywords["comm"].Get_size() == 2
-    with pytest.raises(CaseError, match="storage"):
-        solver_class(None, "sparse", _FakeComm(0, 2))
+    sparse_slabs = solver_class(None, "sparse", _FakeComm(0, 2))  # sparse slabs (test_storage_decomposition)
+    assert sparse_slabs.func is DistributedFlowSolver and sparse_slabs.keywords["storage"] == "sparse"
     with pytest.raises(CaseError, match="storage"):
         solver_class(None, "csr")
