@@ -3,7 +3,9 @@
 Shape: volume, area, centroid (of the enclosed volume), Taylor deformation in the x-z plane
 D_XZ = (a3 - a1)/(a3 + a1), with a1 and a3 the extents (max - min) of the membrane's projection on
 the y = 0 plane along x and z, and normalised height a3/(2a) (= 1 for the undeformed sphere of
-radius a). Damage: area-averaged d_bar = sum d_t A_t / sum A_t (current areas), maximum d and the
+radius a); the node extents x_min, x_max, z_min, z_max (where the cell is: the study's t = 0 is
+the first time x_max reaches x = -l, and the cell has left the cross-slot when no node is in
+its central square). Damage: area-averaged d_bar = sum d_t A_t / sum A_t (current areas), maximum d and the
 damaged area fraction (area of triangles with d > 0 over total area).
 """
 
@@ -39,10 +41,14 @@ def centroid(x: np.ndarray, tri: np.ndarray) -> np.ndarray:
 
 
 def taylor_xz(x: np.ndarray, radius: float) -> dict:
-    """D_XZ = (a3 - a1)/(a3 + a1) and height a3/(2a) from the x and z extents a1, a3."""
-    a1 = float(np.ptp(x[:, 0]))
-    a3 = float(np.ptp(x[:, 2]))
-    return {"D_xz": (a3 - a1) / (a3 + a1), "a1": a1, "a3": a3, "height": a3 / (2.0 * radius)}
+    """D_XZ = (a3 - a1)/(a3 + a1) and height a3/(2a) from the x and z extents a1, a3, and the
+    extents themselves (x_min, x_max, z_min, z_max)."""
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    a1 = float(hi[0] - lo[0])
+    a3 = float(hi[2] - lo[2])
+    return {"D_xz": (a3 - a1) / (a3 + a1), "a1": a1, "a3": a3, "height": a3 / (2.0 * radius),
+            "x_min": float(lo[0]), "x_max": float(hi[0]), "z_min": float(lo[2]),
+            "z_max": float(hi[2])}
 
 
 def damage_summary(d: np.ndarray, areas: np.ndarray) -> dict:

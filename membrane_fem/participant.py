@@ -21,7 +21,8 @@ coupled run read here (and removed before the solver's validation):
     the values are held in between (default 1).
 
 Diagnostics per step: those of :meth:`membrane_fem.solver.Membrane.diagnostics` (volume, area,
-centroid cx/cy/cz, D_xz, a1, a3, height, d_mean, d_max, damaged_fraction, ...), where damage
+centroid cx/cy/cz, D_xz, a1, a3, height, the node extents x_min/x_max/z_min/z_max, d_mean,
+d_max, damaged_fraction, ...), where damage
 first appeared (``first_damage_step``; ``first_damage_nx/ny/nz``, the unit vector from the
 centroid to the most damaged triangle then; -1 and zeros before), and, from the
 inertia tensor of the enclosed volume (:func:`inertia_ellipsoid`), the Taylor deformation

@@ -105,6 +105,9 @@ def test_diagnostics_ellipsoid(abc):
     tx = taylor_xz(y, radius=1.0)
     assert tx["D_xz"] == pytest.approx((c - a) / (c + a), abs=1e-12)
     assert tx["height"] == pytest.approx(c, rel=1e-12)
+    # the node extents: the sphere's nodes include its six poles
+    assert (tx["x_min"], tx["x_max"]) == pytest.approx((2.0 - a, 2.0 + a), abs=1e-12)
+    assert (tx["z_min"], tx["z_max"]) == pytest.approx((0.5 - c, 0.5 + c), abs=1e-12)
     assert volume(y, t) == pytest.approx(4 / 3 * np.pi * a * b * c, rel=2e-3)
     np.testing.assert_allclose(centroid(y, t), [2.0, -1.0, 0.5], atol=1e-12)
     s = sorted(abc, reverse=True)
