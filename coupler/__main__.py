@@ -81,7 +81,7 @@ def main(argv=None) -> int:
     """Entry point of ``python -m coupler`` and ``cellflow``; returns the exit status."""
     args = _parser().parse_args(argv)
     # the subcommands' modules imported on use: coupler.launch takes 1.2 s to import (numba,
-    # h5py, the solvers' units), coupler.participant 0.3 s; --help answers in 0.01 s
+    # h5py, the solvers' units), coupler.participant 0.3 s; --help imports only 0.01 s
     if args.command == "participant":
         from coupler.launch import worker_main
 

@@ -39,7 +39,7 @@ def _parser():
 def main(argv=None) -> int:
     """Entry point; returns the exit status."""
     args = _parser().parse_args(argv)
-    # imported after the arguments are parsed, so that --help answers in 0.05 s: the case and
+    # imported after the arguments are parsed, so that --help imports only 0.05 s: the case and
     # output modules take 0.5 s to import, the solvers (numba, the kernels) 0.65 s more
     from flow_lbm.parallel import launched_comm
 

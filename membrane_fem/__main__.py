@@ -91,7 +91,7 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
         # imported after the arguments are parsed: the case's modules load numba and h5py
-        # (0.5 s), the scenes scikit-fem (0.5 s more); --help answers in 0.3 s
+        # (0.5 s), the scenes scikit-fem (0.5 s more); --help imports only 0.3 s
         from runtime.caseio import load_case
         from runtime.output import check_run_dir, prepare_run_dir
 

@@ -30,7 +30,7 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
         # imported after the arguments are parsed: the case's modules load numba (1.1 s), and
-        # --help answers in 0.02 s
+        # --help imports only 0.02 s
         from runtime.output import check_output, prepare_run_dir
         from transport_lbm.config import load_transport_case
 

@@ -47,13 +47,13 @@ GENERATOR = ("the kernel generator is imported when a variant is first generated
              "python -m ..._generate does not find itself imported")
 CLI = {
     "coupler": "the command line parses its arguments first: coupler.launch takes 1.2 s to "
-               "import, coupler.participant 0.3 s, and --help answers in 0.01 s",
+               "import, coupler.participant 0.3 s, and --help imports only 0.01 s",
     "flow_lbm": "the command line parses its arguments first: the case and output modules take "
-                "0.5 s to import, the solvers 0.65 s more, and --help answers in 0.05 s",
+                "0.5 s to import, the solvers 0.65 s more, and --help imports only 0.05 s",
     "membrane_fem": "the command line parses its arguments first: the case's modules take 0.5 s "
-                    "to import, the scenes' scikit-fem 0.5 s more, and --help answers in 0.3 s",
+                    "to import, the scenes' scikit-fem 0.5 s more, and --help imports only 0.3 s",
     "transport_lbm": "the command line parses its arguments first: the case's modules load numba "
-                     "(1.1 s), and --help answers in 0.02 s",
+                     "(1.1 s), and --help imports only 0.02 s",
 }
 
 ALLOWED: dict[tuple[str, str, str], str] = {
