@@ -91,6 +91,10 @@ deformation rate omega ~ U / l)."""
 _DUCT_FAXEN = 6.0 * 0.562308 / 4.0  # 6 * U l^2 mu / (G l^4): see faxen_speed_ratio
 
 
+#: Default ``transport.window`` of a case given in groups (cell radii beyond the membrane).
+WINDOW = 1.5
+
+
 def is_groups_case(data: dict) -> bool:
     """Whether a parsed case file is given in the groups (``[case] scene = "crossslot"``)."""
     table = data.get("case")
@@ -534,7 +538,10 @@ def _sections(res: dict, g: CrossSlotGroups) -> tuple[dict, dict, dict]:
     if g.damage:
         mem["damage"] = {"Y_D": g.Y_D, "Y_C": g.Y_C, "k_p": L["k_p"]}
     tr = {"diffusivity": L["diffusivity"]}
-    tr_defaults = {"initial_outside": 1.0, "initial_inside": 0.0, "boundaries": _BOUNDARIES}
+    # the window follows the cell 1.5 radii beyond it: c-bar within 0.2 % of the whole box
+    # (docs/validation/transport_window.md); a case may set transport.window = 0
+    tr_defaults = {"initial_outside": 1.0, "initial_inside": 0.0, "boundaries": _BOUNDARIES,
+                   "window": WINDOW}
     return flow, mem, (tr, tr_defaults)
 
 

@@ -16,7 +16,8 @@ boundaries act only on the fluid nodes of each face (the openings of a cross-slo
 transport writes no interface field.
 
 Diagnostics: ``c_inside`` (volume-averaged concentration inside the membrane, c-bar),
-``solute_inside``, ``total_solute``, ``membrane_flux`` (solute moved inwards in the step); with
+``solute_inside``, ``total_solute``, ``membrane_flux`` (solute moved inwards in the step),
+``window_nodes`` (the fluid nodes computed, with ``transport.window``); with
 walls ``solute_in_solid_max`` (the most solute in a solid node next to the fluid, the only
 solid nodes a step writes; 0 by construction; the summary has its largest value over the run
 and the final value over every solid node).
@@ -44,6 +45,7 @@ from runtime.output import RunWriter, resume_run_writer
 from .config import Boundaries
 from .solver import TransportSolver
 from .walls import check_wall_offset
+from .window import follow, margin_nodes
 
 __all__ = ["TransportParticipant", "TransportSection"]
 
@@ -73,6 +75,13 @@ class TransportSection:
     output_every : int
         Write the concentration (and inside flags) to ``<out>/transport.h5`` + ``.xdmf``
         every this many steps, at the start and the end; 0: never.
+    window : float
+        Compute the solute only on a box that follows the membrane, reaching ``window`` cell
+        radii beyond the membrane's bounding box (at least 3 nodes), and hold the rest at
+        ``initial_outside`` (:mod:`transport_lbm.window`); 0 (default): the whole box. Needs a
+        membrane and an outside that starts at the inflow concentration (every ``inflow`` or
+        ``fixed`` face at ``initial_outside``, no reservoir). Measured error of ``c_inside``
+        against the whole box: docs/validation/transport_window.md.
     """
 
     diffusivity: float
@@ -85,6 +94,7 @@ class TransportSection:
     boundaries: Boundaries = field(default_factory=Boundaries)
     precision: str = "float64"
     output_every: int = 0
+    window: float = 0.0
 
     def __post_init__(self):
         require(self.diffusivity > 0, "diffusivity", f"must be > 0, got {self.diffusivity}")
@@ -93,6 +103,14 @@ class TransportSection:
         require(0.0 <= self.beta <= 1.0, "beta", "must lie in [0, 1]")
         require(self.precision in ("float64", "float32"), "precision", "float64 or float32")
         require(self.output_every >= 0, "output_every", "must be >= 0")
+        require(self.window >= 0.0, "window", f"must be >= 0 (0: the whole box), got {self.window}")
+        if self.window > 0.0:
+            require(self.reservoir is None, "window", "a window needs the outside computed: not "
+                    "with a reservoir")
+            for face, (kind, value) in self.boundaries.as_solver_dict().items():
+                require(kind not in ("inflow", "fixed") or value == self.initial_outside, "window",
+                        f"the outside must start at the inflow concentration: face {face} holds "
+                        f"{value}, initial_outside = {self.initial_outside}")
 
 
 class TransportParticipant(Participant):
@@ -142,6 +160,14 @@ class TransportParticipant(Participant):
             s.set_concentration(np.where(s.flags, c.initial_inside, c.initial_outside))
         else:
             s.set_concentration(c.initial_outside)
+        self.margin = 0
+        if c.window > 0.0:
+            if self.triangles is None:
+                raise CaseError("transport.window: a window follows the membrane; the scene has none")
+            x = np.asarray(inputs["membrane.positions"], dtype=np.float64)
+            self.margin = margin_nodes(float(np.max(np.linalg.norm(x - x.mean(axis=0), axis=1))),
+                                       c.window)
+            self._follow(x)
         self.total0 = s.total_solute()
         self.nsteps = context.nsteps
         self.writer = None
@@ -153,6 +179,12 @@ class TransportParticipant(Participant):
                 self.writer = resume_run_writer(context.out_dir, "transport",
                                                 context.restart_step)
         return {}
+
+    def _follow(self, positions):
+        s = self.solver
+        cur = None if s.window is None else s.window[:2]
+        lo, hi = follow(np.asarray(positions), self.margin, s.shape, cur)
+        s.set_window(lo, hi, self.cfg.initial_outside)
 
     def _write(self):
         s = self.solver
@@ -168,6 +200,8 @@ class TransportParticipant(Participant):
             t0 = time.perf_counter()
             s.set_membrane(inputs["membrane.positions"], self.triangles,
                            inputs["membrane.permeability"], inputs.get("membrane.velocities"))
+            if self.margin:
+                self._follow(inputs["membrane.positions"])
             self.timings["geometry"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         s.step(1)
@@ -186,6 +220,8 @@ class TransportParticipant(Participant):
         if self.triangles is not None:
             out.update(c_inside=s.mean_inside(), solute_inside=s.solute_inside(),
                        membrane_flux=s.membrane_flux(), inside_nodes=float(s.flags.sum()))
+        if self.margin:
+            out["window_nodes"] = float(s.window_nodes)
         return out
 
     def finalize(self):
@@ -202,9 +238,11 @@ class TransportParticipant(Participant):
 
     def checkpoint_state(self):
         return self.solver.checkpoint_arrays(), {"total_solute0": self.total0,
-                                                 "solute_in_solid_max": self.solid_max}
+                                                 "solute_in_solid_max": self.solid_max,
+                                                 "window_margin": self.margin}
 
     def restore_state(self, arrays, meta):
         self.solver.load_checkpoint_arrays(arrays, self.triangles)
         self.total0 = float(meta["total_solute0"])
         self.solid_max = float(meta.get("solute_in_solid_max", 0.0))
+        self.margin = int(meta.get("window_margin", 0))

@@ -11,7 +11,10 @@ One step (state: post-collision populations at t):
 4. pull-stream and collide over the fluid runs only (:mod:`transport_lbm.collision`; the hybrid
    kernel pulls the concentration ``c(t+1)`` for its finite differences one x-slice ahead, in
    the same pass); solid nodes are never computed and hold 0;
-5. optionally reset the outside to a reservoir concentration.
+5. optionally reset the outside to a reservoir concentration;
+6. with a window (:meth:`TransportSolver.set_window`, :mod:`transport_lbm.window`): steps 4-5
+   run over the window's fluid runs only, and its Dirichlet layer is reset to the inflow
+   equilibrium.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from transport_lbm.lattice import D3Q7
 from transport_lbm.membrane_bc import MEMBRANE_SCHEMES, link_coefficients, link_wall_velocity, refill_flipped
 from transport_lbm.storage import allocate_planes
 from transport_lbm.walls import bounce_back, nodes_abs_max, solid_abs_max, wall_geometry
+from transport_lbm.window import box_difference, clip_runs, set_equilibrium_at, shell_nodes
 
 __all__ = ["TransportSolver", "tau_from_diffusivity"]
 
@@ -138,6 +142,9 @@ class TransportSolver:
         self._last_inflow = 0.0
         self.positions = None
         self.triangles = None
+        self.window = None  # (lo, hi, value) or None: the whole box
+        self._runs = (self.walls.run_ptr, self.walls.run_lo, self.walls.run_hi)
+        self._shell = None
 
     # ------------------------------------------------------------------ set-up
     def _set_boundaries(self, boundaries: dict) -> None:
@@ -372,6 +379,50 @@ class TransportSolver:
         if self.reservoir is not None:
             self._clamp()
 
+    def set_window(self, lo, hi, value: float) -> None:
+        """Compute the solute only on the box ``lo <= (i, j, k) < hi`` (interior indices) and
+        hold the rest at the equilibrium of concentration ``value`` (:mod:`transport_lbm.window`:
+        the inflow concentration of a channel that starts at it). ``lo = None`` computes the
+        whole box again (from the state as it is).
+
+        The first call copies the state into the second buffer (the outside is then the same
+        in both); a call with another box sets the nodes that enter or leave it to the
+        equilibrium at ``value`` with the current velocity, in both buffers; every call resets
+        the window's Dirichlet layer (its faces that are not faces of the domain).
+        """
+        w = self.walls
+        if lo is None:
+            self.window, self._shell = None, None
+            self._runs = (w.run_ptr, w.run_lo, w.run_hi)
+            return
+        lo = np.asarray(lo, dtype=np.int64)
+        hi = np.asarray(hi, dtype=np.int64)
+        if lo.shape != (3,) or hi.shape != (3,) or np.any(lo < 0) or np.any(hi > self.shape) \
+                or np.any(hi - lo < 3):
+            raise CaseError(f"transport.window: box {lo.tolist()}..{hi.tolist()} is not a box of "
+                            f"at least 3 nodes per axis inside the lattice {self.shape}")
+        value = float(value)
+        u = self.u
+        if self.window is None:
+            for a, b in zip(self._src, self._dst):
+                b[...] = a
+        else:
+            old = self.window
+            if np.array_equal(old[0], lo) and np.array_equal(old[1], hi) and old[2] == value:
+                return
+            moved = box_difference((old[0], old[1]), (lo, hi), self.solid)
+            set_equilibrium_at(*self._src, *moved, value, u[0], u[1], u[2])
+            set_equilibrium_at(*self._dst, *moved, value, u[0], u[1], u[2])
+        self.window = (lo, hi, value)
+        self._runs = clip_runs(w.run_ptr, w.run_lo, w.run_hi, self.shape, lo, hi)
+        self._shell = shell_nodes(self.shape, lo, hi, self.solid)
+        set_equilibrium_at(*self._src, *self._shell, value, u[0], u[1], u[2])
+
+    @property
+    def window_nodes(self) -> int:
+        """Fluid nodes the step computes (the window's, or every fluid node)."""
+        return int(np.sum(self._runs[2] - np.maximum(self._runs[1], 1)))
+
     # ------------------------------------------------------------------ stepping
     def _clamp(self) -> None:
         if self._keep is None or self._keep_of is not self.flags:
@@ -409,7 +460,7 @@ class TransportSolver:
         kern = self.scheme.kernel
         u0, u1, u2 = self.u[0], self.u[1], self.u[2]
         w = self.walls
-        runs = (w.run_ptr, w.run_lo, w.run_hi)
+        runs = self._runs
         for s in range(n):
             src, dst = self._src, self._dst
             if w.nlinks:
@@ -425,6 +476,8 @@ class TransportSolver:
                 kern(*src, *dst, u0, u1, u2, self.tau, *runs)
             self._src, self._dst = dst, src
             self.step_count += 1
+            if self._shell is not None:
+                set_equilibrium_at(*dst, *self._shell, self.window[2], u0, u1, u2)
             if self.reservoir is not None:
                 self._clamp()
             if self.check_interval > 0 and self.step_count % self.check_interval == 0:
@@ -533,6 +586,9 @@ class TransportSolver:
         if self.positions is not None:
             arrays.update(positions=self.positions.copy(), flags=self.flags.copy(),
                           tau=self.tau.copy(), fd_mask=self._fd_mask.copy())
+        if self.window is not None:
+            arrays["window"] = np.array([*self.window[0], *self.window[1], self.window[2]],
+                                        dtype=np.float64)
         return arrays
 
     def load_checkpoint_arrays(self, arrays: dict, triangles=None) -> None:
@@ -550,6 +606,11 @@ class TransportSolver:
                 raise CaseError(f"state.g{p}: expected shape {self._src[p].shape}, got {a.shape}")
             self._src[p][...] = a
         self.step_count, self._velocity_calls = (int(v) for v in arrays["counters"])
+        if "window" in arrays:
+            # outside the window both buffers hold the same state: the copy restores the second
+            w = np.asarray(arrays["window"])
+            self.window = None
+            self.set_window(w[:3].astype(np.int64), w[3:6].astype(np.int64), float(w[6]))
         self._set_bound(float(np.max(np.abs(self.concentration()))))
         self._last_inflow = float(arrays["last_inflow"])
         if "positions" in arrays:
