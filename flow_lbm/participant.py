@@ -59,6 +59,16 @@ interpolation anyway), the whole lattice, spin-up included, every :func:`check_i
 (derived from the fastest speed; on the velocity the fused collision writes, no extra pass);
 a failure raises :class:`~runtime.errors.InstabilityError` with the step, the node and |u|.
 
+Storage and ranks. The solver comes from :func:`flow_lbm.parallel.make_solver` and is used
+through :class:`flow_lbm.interface.FlowSolverInterface` only: ``flow.storage`` picks dense or
+sparse populations (the same results bit for bit). Built with ``comm`` of several ranks
+(``FlowParticipant(section, case, comm)``), the lattice lies in MPI slabs
+(:class:`flow_lbm.parallel.DistributedFlowSolver`): every rank runs the same coupled loop on
+the same whole-lattice interface fields (the solver assembles the velocity on every rank), the
+force and relaxation-time fields are computed on the whole lattice and copied into each slab
+on the membrane's box, and rank 0 writes; the one-process result bit for bit (tested). The
+coupler's MPI transport does not yet start a participant on several ranks.
+
 Checkpoints of a coupled run (:mod:`coupler.restart`): the solver state
 (:meth:`FlowSolver.state_arrays`: populations, time step and so the AA parity, force field,
 relaxation times per node), the velocity field last returned (it is refreshed only every
@@ -89,7 +99,7 @@ from flow_lbm.collision import WALL_MAGIC
 from flow_lbm.crossslot import MAX_CELL_RE, crossslot, min_stable_resolution
 from flow_lbm.ib import KERNELS, Support, sheet_magic
 from flow_lbm.interface import STORAGES
-from flow_lbm.parallel import make_solver
+from flow_lbm.parallel import DistributedFlowSolver, NullWriter, is_root, make_solver
 from flow_lbm.units import CS, MACH_LIMIT, SQUARE_DUCT_PEAK_RATIO
 from runtime.caseio import build, require
 from runtime.checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
@@ -481,8 +491,11 @@ class FlowParticipant(Participant):
 
     role = "flow"
 
-    def __init__(self, section: dict, case=None):
+    def __init__(self, section: dict, case=None, comm=None):
         self.cfg = build(FlowSection, dict(section), "flow")
+        # several ranks: the lattice in MPI slabs (flow_lbm.parallel), every rank stepping the
+        # same coupled loop on the same interface fields, rank 0 writing
+        self.comm = comm
         c = self.cfg
         self._cs = None
         if c.scene == "crossslot":
@@ -514,7 +527,7 @@ class FlowParticipant(Participant):
         :func:`flow_lbm.parallel.make_solver` (one process: a coupled participant is not
         decomposed)."""
         c = self.cfg
-        FlowSolver = functools.partial(make_solver, storage=c.storage)
+        FlowSolver = functools.partial(make_solver, storage=c.storage, comm=self.comm)
         common = dict(collision=c.collision, magic=c.resolved_magic, force_field=True,
                       threads=c.threads or threads, force_magic=c.resolved_membrane_magic)
         if c.scene == "shear":
@@ -540,6 +553,9 @@ class FlowParticipant(Participant):
             s = FlowSolver(cs.shape, c.tau, solid=cs.solid, boundary_links=cs.links,
                            periodic=(False, False, False), inlets=ins, **common)
             self.periodic = (False, False, False)
+        # slab bounds (x0, x1) of a decomposed solver, whose force and tau fields are its slab's
+        self._slab = s.bounds if isinstance(s, DistributedFlowSolver) else None
+        self._force = None if self._slab is None else np.zeros((3,) + self.shape, s.dtype)
         return s
 
     def initialize(self, context, inputs):
@@ -572,7 +588,10 @@ class FlowParticipant(Participant):
         self.next_check = self._interval(self.max_speed)
         self.writer = None
         if self.cfg.output_every and context.out_dir is not None:
-            if context.restart_step is None:
+            if not is_root(s):
+                self.writer = NullWriter()  # the fields are collective: every rank assembles them
+                self._write(0)
+            elif context.restart_step is None:
                 self.writer = RunWriter(context.out_dir, "flow")
                 self._write(0)
             else:
@@ -783,7 +802,10 @@ class FlowParticipant(Participant):
             self.inside = np.zeros(self.shape, dtype=bool)
         if s.tau_field is None:
             s.set_tau(np.full(self.shape, tau_out))
-        self.tau_field = s.tau_field
+        if self._slab is None:
+            self.tau_field = s.tau_field
+        elif self.tau_field is None:  # the lattice's field here, the slab's in the solver
+            self.tau_field = np.full(self.shape, tau_out, dtype=s.dtype)
         old = self.contrast_box
         if old is None:
             old = tuple((0, n) for n in self.shape)
@@ -792,8 +814,23 @@ class FlowParticipant(Participant):
         inside_flags_box(x, self.triangles, self.shape, self.inside, box)
         _contrast_tau(self.inside, self.tau_field, tau_in, tau_out,
                       *(v for ab in box for v in ab))
+        if self._slab is not None:
+            for b in (old, box):
+                self._to_slab(s.tau_field, self.tau_field, tuple(slice(lo, hi) for lo, hi in b))
         self.contrast_box = box
         self.timings["geometry"] += time.perf_counter() - t0
+
+    def _to_slab(self, local, field, sl):
+        """Copy the lattice field ``field``'s region ``sl`` (slices, the x one last-but-two, a
+        leading component axis allowed) into this rank's slab array ``local``."""
+        x0, x1 = self._slab
+        lead = field.ndim - 3
+        sx = sl[lead]
+        lo, hi = max(sx.start or 0, x0), min(self.shape[0] if sx.stop is None else sx.stop, x1)
+        if hi > lo:
+            g = sl[:lead] + (slice(lo, hi),) + sl[lead + 1:]
+            loc = sl[:lead] + (slice(lo - x0, hi - x0),) + sl[lead + 1:]
+            local[loc] = field[g]
 
     def _interpolate(self, x):
         """Node velocities at ``x``, the points of the last :meth:`_update_support`, from the
@@ -818,12 +855,14 @@ class FlowParticipant(Participant):
             self._update_support(self.x, step)
             t0 = time.perf_counter()
             # only the nodes the previous spreading touched can be non-zero
-            if self.force_box is None:
-                s.force[...] = 0.0
-            else:
-                s.force[self.force_box] = 0.0
-            self.support.spread(inputs["membrane.forces"], s.force)
+            force = s.force if self._slab is None else self._force
+            old = (slice(None),) * 4 if self.force_box is None else self.force_box
+            force[old] = 0.0
+            self.support.spread(inputs["membrane.forces"], force)
             self.force_box = (slice(None),) + tuple(slice(lo, hi) for lo, hi in self.box)
+            if self._slab is not None:
+                self._to_slab(s.force, force, old)
+                self._to_slab(s.force, force, self.force_box)
             self.timings["spread"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         if self.velocity_read:
@@ -927,6 +966,8 @@ class FlowParticipant(Participant):
 
     def restore_state(self, arrays, meta):
         self.solver.load_state({k[7:]: v for k, v in arrays.items() if k.startswith("solver.")})
+        if self._slab is not None and "solver.force" in arrays:
+            self._force[...] = arrays["solver.force"]
         # an array of its own: under MPI self.u may have been a window slot
         self.u = np.array(arrays["u"], dtype=np.float64, order="C")
         box = arrays.get("force_box")

@@ -1,18 +1,27 @@
-"""The coupled flow participant on either population storage (``flow.storage``): a cross-slot
-run with a cell (viscosity contrast, the membrane's TRT Lambda around it, damage) and solute
-gives the same flow, membrane and transport fields with ``"sparse"`` as with ``"dense"``, bit
-for bit (``np.array_equal`` on every output dataset and diagnostic: both storages do the same
-arithmetic), and a sparse run checkpointed at an odd solver step and restarted equals the run
-in one go, bit for bit."""
+"""The coupled flow participant on either population storage (``flow.storage``) and on several
+MPI ranks: a cross-slot run with a cell (viscosity contrast, the membrane's TRT Lambda around
+it, damage) and solute gives the same flow, membrane and transport fields with ``"sparse"`` as
+with ``"dense"``, bit for bit (``np.array_equal`` on every output dataset and diagnostic: both
+storages do the same arithmetic); a sparse run checkpointed at an odd solver step and
+restarted equals the run in one go, bit for bit; the flow participant with its lattice in MPI
+slabs over 2 ranks (dense and sparse) gives the one-process interface fields bit for bit."""
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import tomllib
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from coupler.config import load_case
+from coupler.config import case_from_dict, load_case
 from coupler.launch import run_case
+from coupler.registry import create
+from coupler.transports.inprocess import run_inprocess
 from flow_lbm.participant import FlowParticipant
 from flow_lbm.sparse import SparseFlowSolver
 from runtime.checkpoint import load_checkpoint
@@ -88,3 +97,66 @@ def test_sparse_coupled_run_equals_dense_and_restarts_bitwise(tmp_path):
 def test_storage_key_is_validated():
     with pytest.raises(CaseError, match=r"^flow\.storage: 'packed'"):
         FlowParticipant({"scene": "shear", "storage": "packed"})
+
+
+DRIVER = r'''
+import json, sys, tomllib
+import numpy as np
+from mpi4py import MPI
+sys.path.insert(0, sys.argv[2])
+from tests.coupler.test_flow_storage import coupled_state
+job = json.loads(sys.argv[1])
+rank = MPI.COMM_WORLD.Get_rank()
+for storage in ("dense", "sparse"):
+    res = coupled_state(storage, MPI.COMM_WORLD, out_dir=f"{job['out']}_{storage}_rank{rank}")
+    if MPI.COMM_WORLD.Get_rank() == 0:
+        np.savez(job["out"] + f"_{storage}.npz", **res)
+'''
+
+
+def coupled_state(storage, comm=None, steps=8, out_dir=None):
+    """The flow participant's interface fields after ``steps`` coupled in-process steps of
+    :data:`CASE` (flow on the ranks of ``comm``, the membrane and the transport repeated on
+    every rank, each rank writing into its own ``out_dir``: the flow into rank 0's only)."""
+    data = tomllib.loads(CASE.format(storage=storage))
+    data["coupling"]["checkpoint_every"] = 0
+    data["flow"]["output_every"] = 4  # collective fields: every rank assembles, rank 0 writes
+    case = case_from_dict(data, steps=steps)
+    ps = [create(r, case) for r in case.roles]
+    flow = next(p for p in ps if p.role == "flow")
+    flow.comm = comm
+    if out_dir is not None:
+        Path(out_dir).mkdir(parents=True)
+    run_inprocess(ps, steps, "serial", out_dir=out_dir)
+    s = flow.solver
+    return {"u": np.array(flow.u), "un": np.array(flow.un), "x": np.array(flow.x),
+            "velocity": s.velocity(), "density": s.density(), "size": np.array(1 if comm is None else comm.Get_size())}
+
+
+@pytest.mark.mpi
+@pytest.mark.timeout(300)
+def test_flow_participant_on_two_ranks_equals_one_process(tmp_path):
+    """The coupled flow participant with its lattice in MPI slabs over 2 ranks (dense and sparse
+    slabs): the same flow.velocity, membrane velocities and fields as one process, bitwise;
+    only rank 0 writes flow.h5."""
+    mpiexec = Path(sys.executable).with_name("mpiexec")
+    if not mpiexec.is_file():  # pragma: no cover - the environment ships the mpich wheel
+        pytest.skip("no mpiexec next to sys.executable")
+    drv = tmp_path / "driver.py"
+    drv.write_text(DRIVER)
+    root = str(Path(__file__).resolve().parents[2])
+    env = dict(os.environ, OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
+    out = tmp_path / "res"
+    p = subprocess.run([str(mpiexec), "-n", "2", sys.executable, "-m", "mpi4py", str(drv),
+                        json.dumps({"out": str(out)}), root],
+                       capture_output=True, text=True, timeout=240, env=env, cwd=root)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    ref = coupled_state("dense")
+    assert np.abs(ref["un"]).max() > 1e-4  # the membrane moves
+    for storage in ("dense", "sparse"):
+        res = dict(np.load(f"{out}_{storage}.npz"))
+        assert int(res["size"]) == 2
+        assert (tmp_path / f"res_{storage}_rank0" / "flow.h5").is_file()
+        assert not (tmp_path / f"res_{storage}_rank1" / "flow.h5").exists()
+        for k in ("u", "un", "x", "velocity", "density"):
+            assert np.array_equal(res[k], ref[k]), (storage, k)
