@@ -18,10 +18,11 @@ Reported (``bench/results/coupled_paper.json``):
   arrays they read and write once each (no write-allocate): the flow's AA kernel reads and
   writes its 19 populations in place and reads the solid mask, the force field, the relaxation
   time field and the magic-region mask and writes the velocity the transport reads, over every
-  node of its storage (the whole box for the dense storage, the fluid nodes plus their halo
-  for the sparse one); the D3Q7 transport reads 7 populations, the velocity and its relaxation
-  time and writes 7 (the hybrid kernel's ``pull7_mask`` pattern); the membrane and the IB
-  box are counted from their arrays (a few MB);
+  node of its storage (the whole box for the dense storage, the fluid nodes for the sparse
+  one, the case's default); the D3Q7 transport reads 7 populations, the velocity and its
+  relaxation time and writes 7 (the hybrid kernel's ``pull7_mask`` pattern) over the nodes it
+  computes (its window's, ``transport.window``, or every fluid node); the membrane is counted
+  from its arrays (a few MB);
 * ``bandwidth_limited_step_s``: each participant's bytes divided by the bandwidth of its own
   access pattern on all cores (:func:`bench._stream.pattern_ceilings`, ``inplace19`` for the
   flow, ``pull7_mask`` for the transport, measured in the same run), summed: the participants
@@ -125,23 +126,27 @@ def run_once(nodes_across: int, steps: int, spinup_steps: int = 0) -> dict:
         wall = time.perf_counter() - t0
     out = {"steps": steps, "spinup_steps": spinup_steps, "launch_wall_s": wall,
            "peak_rss_gib": peak / 2 ** 30, "threads": summary.get("threads"),
-           "initialize_s": {r: t.get("initialize") for r, t in summary["timings_s"].items()}}
+           "initialize_s": {r: t.get("initialize") for r, t in summary["timings_s"].items()},
+           "transport_window_nodes": (summary.get("final") or {}).get("transport.window_nodes")}
     out.update(split(summary, steps))
     return out
 
 
-def traffic(flow: dict, shape, fluid_nodes: int, membrane_nodes: int, itemsize: int = 8) -> dict:
-    """Bytes per step each participant's kernels must move (module docstring)."""
+def traffic(flow: dict, shape, fluid_nodes: int, membrane_nodes: int, transport_nodes=None,
+            itemsize: int = 8) -> dict:
+    """Bytes per step each participant's kernels must move (module docstring); the transport
+    over its window's nodes when it has one (``transport_nodes``), else over the fluid."""
     nodes = int(np.prod(shape))
     storage = flow.get("storage", "dense")
     flow_nodes = nodes if storage == "dense" else fluid_nodes
+    transport_nodes = fluid_nodes if transport_nodes is None else int(transport_nodes)
     per_flow = 2 * 19 * itemsize + 1 + 3 * itemsize + itemsize + 1 + 3 * itemsize
     per_transport = 25 * itemsize + 1
     # positions, velocities, forces, reference state and damage: a few arrays of (N, 3)
     per_membrane = 12 * 3 * 8
     return {"flow_storage": storage, "flow_nodes": flow_nodes, "flow_bytes_per_node": per_flow,
-            "flow": flow_nodes * per_flow, "transport_nodes": nodes,
-            "transport_bytes_per_node": per_transport, "transport": nodes * per_transport,
+            "flow": flow_nodes * per_flow, "transport_nodes": transport_nodes,
+            "transport_bytes_per_node": per_transport, "transport": transport_nodes * per_transport,
             "membrane": membrane_nodes * per_membrane}
 
 
@@ -183,7 +188,7 @@ def main(argv=None):
     shape = tuple(int(x) for x in cs.shape)
     fluid = int((~cs.solid).sum())
     membrane_nodes = int(lat["membrane_nodes"])
-    tr = traffic(flow, shape, fluid, membrane_nodes)
+    tr = traffic(flow, shape, fluid, membrane_nodes, med.get("transport_window_nodes"))
     del cs
     bw = pattern_ceilings(max(int(np.prod(shape)) // 4, 2 ** 22), os.cpu_count(), 5, np.float64,
                           patterns=("inplace19", "pull7_mask"))

@@ -93,6 +93,8 @@ _DUCT_FAXEN = 6.0 * 0.562308 / 4.0  # 6 * U l^2 mu / (G l^4): see faxen_speed_ra
 
 #: Default ``transport.window`` of a case given in groups (cell radii beyond the membrane).
 WINDOW = 1.5
+#: Default ``flow.storage`` of a case given in groups.
+FLOW_STORAGE = "sparse"
 
 
 def is_groups_case(data: dict) -> bool:
@@ -586,7 +588,9 @@ def expand_case(data: dict) -> dict:
                   kernel=flow_user.get("kernel", "peskin4"))
     flow, mem, (tr, tr_defaults) = _sections(res, g)
     out = dict(data)
-    out["flow"] = _merge(flow, flow_user, "flow")
+    # a default the case may change: the sparse storage computes the fluid nodes only (a third
+    # of the cross-slot box; 2.0x the dense step at 40 across, bitwise the same flow)
+    out["flow"] = {"storage": FLOW_STORAGE, **_merge(flow, flow_user, "flow")}
     out[mem_name] = _merge(mem, mem_user, mem_name)
     out["transport"] = {**tr_defaults, **_merge(tr, tr_user, "transport")}
     coupling = dict(data.get("coupling") or {})
