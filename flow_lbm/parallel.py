@@ -980,11 +980,12 @@ class DistributedFlowSolver:
         loc = self.local
         if self.storage == "sparse":
             sizes = self._slab_sizes()
-            if list(np.asarray(state.get("slab_sizes", []))) != sizes or pop.dtype != self.dtype:
-                raise ValueError(f"load_state: the state is not the one of {self.size} sparse slabs of this "
-                                 f"lattice (slab sizes {list(np.asarray(state.get('slab_sizes', [])))} "
-                                 f"{pop.dtype}, need {sizes} {self.dtype}; a sparse state restarts with the "
-                                 "same number of ranks)")
+            saved = [int(v) for v in np.asarray(state.get("slab_sizes", []))]
+            if saved != sizes or pop.dtype != self.dtype:
+                # the number of ranks is the user's choice: a case error, one line, before any step
+                raise CaseError(f"restart: the state holds {len(saved)} sparse slabs {saved} ({pop.dtype}), "
+                                f"this run {self.size} {sizes} ({self.dtype}); a sparse-slab state restarts "
+                                "with the same number of ranks")
             start = int(sum(sizes[:self.rank]))
             loc._buf[...] = pop[start:start + sizes[self.rank]]
         else:

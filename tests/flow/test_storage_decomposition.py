@@ -12,7 +12,8 @@ same order; the mass to 1e-12 relative (a sum over ranks, in another order). A s
 state restarts bitwise with the same number of ranks.
 
 The MPI launches (``mpiexec`` of the mpich wheel next to ``sys.executable``) are marked
-``mpi`` and killed after a timeout, so a hang fails instead of blocking.
+``mpi`` and killed after a timeout, so a hang fails instead of blocking. The command line on
+sparse slabs (checkpoint, restart on the same ranks, refusal on another number) is ``slow``.
 """
 
 from __future__ import annotations
@@ -147,3 +148,58 @@ def test_mpi_slabs_equal_dense_single(reference, tmp_path, ranks):
         assert int(res["size"]) == ranks
         _compare(res, reference)
         assert float(res["restart_diff"]) == 0.0, storage
+
+
+CLI_CASE = """
+[flow]
+collision = "trt"
+[scene]
+type = "crossslot"
+resolution = 6
+re = 10.0
+arm_length = 2.0
+[run]
+steps = 200
+check_every = 50
+output_every = 100
+checkpoint_every = 75
+"""
+
+
+@pytest.mark.mpi
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+@pytest.mark.skipif(not MPIEXEC.is_file(), reason="no mpiexec next to sys.executable")
+def test_cli_sparse_slabs_restart_and_refuse_another_rank_count(tmp_path):
+    """``mpiexec -n 2 python -m mpi4py -m flow_lbm CASE --storage sparse``: stopped at step 100
+    and restarted on 2 ranks, the fields equal the one-process sparse run bitwise; a restart on
+    3 ranks is refused with exit status 2 and a one-line ``restart:`` error."""
+    import h5py
+
+    from flow_lbm.__main__ import main
+
+    case = tmp_path / "case.toml"
+    case.write_text(CLI_CASE)
+    assert main([str(case), "--out", str(tmp_path / "one"), "--quiet", "--storage", "sparse"]) == 0
+    env = dict(os.environ, OMP_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
+    base = [sys.executable, "-m", "mpi4py", "-m", "flow_lbm", str(case), "--out", str(tmp_path / "two"),
+            "--quiet", "--storage", "sparse"]
+
+    def launch(k, *extra):
+        return subprocess.run([str(MPIEXEC), "-n", str(k), *base, *extra], capture_output=True, text=True,
+                              timeout=180, env=env)
+
+    for k, extra in ((2, ("--stop-at", "100")), (2, ("--restart",))):
+        p = launch(k, *extra)
+        assert p.returncode == 0, p.stderr[-3000:]
+    p = launch(3, "--restart")
+    assert p.returncode == 2 and "error: restart: the state holds 2 sparse slabs" in p.stderr
+
+    def fields(h5):
+        with h5py.File(h5, "r") as f:
+            return {f"{s}/{n}": d[...] for s in f["fields"] for n, d in f["fields"][s].items()}
+
+    fa, fb = fields(tmp_path / "one" / "flow.h5"), fields(tmp_path / "two" / "flow.h5")
+    assert sorted(fa) == sorted(fb) and len(fa) >= 6
+    for k in fa:
+        assert np.array_equal(fa[k], fb[k]), k
