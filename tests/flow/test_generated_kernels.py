@@ -33,6 +33,7 @@ def test_file_named_by_hash_written_once(monkeypatch, tmp_path):
     digest = hashlib.sha256(text.encode()).hexdigest()[:_loader.HASH_DIGITS]
     assert path == tmp_path / "flow_lbm" / "kernels" / f"aa_odd_trt_fieldlam_field_f32_u_{digest}.py"
     assert _loader.write_module(path, text)
+    assert path.stat().st_mode & 0o777 == 0o644  # readable by others sharing the folder
     os.utime(path, (1e9, 1e9))
     assert not _loader.write_module(path, text)  # present: left alone, mtime kept
     assert path.stat().st_mtime == 1e9 and path.read_text() == text
