@@ -17,17 +17,21 @@ def sparse_bulk_kernel(parity, collision, force, tau, dtype):
 
     Arguments of the returned kernel, in order::
 
-        f0, ..., f18            populations, 1-D storage slots (dtype of the variant)
-        runs                    int64 (R, 3): first slot, length, dense index of the first node
-        offs                    int64 (R, 19): slot of x + c_q is n + offs[r, q] in run r
-        fx, fy, fz              force field (mode 'field'/'fieldlam'), flat dense (nx*ny*nz)
+        f0, ..., f18            populations, 1-D rows of storage slots (dtype of the variant)
+        runs                    uint64 (R, 3): first slot, length, dense index of the first node
+        offs                    uint64 (R, 19): slot of x + c_q is n + offs[r, q] in run r (two's
+                                complement when negative; SparseFlowSolver.runs / .offsets)
+        fx, fy, fz              force field (modes 'field', 'fieldlam'), flat dense (nx*ny*nz)
         taufld                  relaxation time per node (tau 'field'), flat dense
         nr                      number of runs R
-        wa, wb, magic           omega+, omega- (TRT; BGK: wb unused) and the magic parameter
+        wa, wb, magic           omega+ and omega- (tau 'scalar'; BGK: wb unused), the magic
+                                parameter (TRT, tau 'field': omega- from it and taufld)
         Fx, Fy, Fz              uniform body force (modes 'uniform', 'field', 'fieldlam')
-        wc, fmagic, lreg        'fieldlam' only (TRT): omega- and magic parameter of the nodes
-                                with lreg != 0; lreg uint8, flat dense (FlowSolver.magic_region
-                                raveled), read like fx at the node's dense index
+        wc, fmagic, lreg        'fieldlam' only (TRT): omega- (tau 'scalar') and magic parameter
+                                (tau 'field') of the nodes with lreg != 0; lreg uint8, flat dense
+                                (FlowSolver.magic_region raveled), read at the node's dense index
+
+    Scalars in the variant's dtype (``np.float32(x)`` for 'f32'), as the dense kernel takes them.
 
     Unused field arguments take any 1-D array of the dtype (e.g. length 1). These are the
     dense kernel's arguments (:func:`flow_lbm.kernels.bulk_kernel`) with ``mask, ..., nx,
