@@ -524,8 +524,8 @@ class FlowParticipant(Participant):
     # ------------------------------------------------------------------ set-up
     def _build(self, threads):
         """The scene's solver, of storage ``flow.storage``, through
-        :func:`flow_lbm.parallel.make_solver` (one process: a coupled participant is not
-        decomposed)."""
+        :func:`flow_lbm.parallel.make_solver` (in MPI slabs when ``self.comm`` has several
+        ranks)."""
         c = self.cfg
         FlowSolver = functools.partial(make_solver, storage=c.storage, comm=self.comm)
         common = dict(collision=c.collision, magic=c.resolved_magic, force_field=True,
