@@ -95,6 +95,10 @@ _DUCT_FAXEN = 6.0 * 0.562308 / 4.0  # 6 * U l^2 mu / (G l^4): see faxen_speed_ra
 WINDOW = 1.5
 #: Default ``flow.storage`` of a case given in groups.
 FLOW_STORAGE = "sparse"
+#: Default relaxation after the half-resolution spin-up (``l / U``): 1.5 leaves the Re 40 flow
+#: at 40 across within 0.2 % (RMS) of the 10 l/U spin-up from rest, closer than that spin-up's
+#: own change from 10 to 12 l/U (docs/validation/spinup_prolongation.md).
+SPINUP_RELAX = 1.5
 
 
 def is_groups_case(data: dict) -> bool:
@@ -145,6 +149,11 @@ class CrossSlotGroups:
         Run until ``t U / l = t_end`` (t = 0: a membrane node reaches ``x = -l``), > 0.
     spinup : float
         Flow-only time before the cell is released, in ``l / U`` (>= 0).
+    spinup_relax : float, optional
+        Grid sequencing of the spin-up (``flow.spinup_coarse``, :mod:`flow_lbm.prolong`): the
+        ``spinup`` runs on the lattice with half the nodes across, then the flow relaxes for
+        ``spinup_relax`` (in ``l / U``) on this one. Default (None): :data:`SPINUP_RELAX` when
+        ``nodes_across`` is even and at least 32, else 0; 0: the whole spin-up here, from rest.
     nodes_across : int
         Lattice nodes across ``2l`` (the study: 80; sweeps: 40), >= 4.
     tau : float, optional
@@ -180,6 +189,7 @@ class CrossSlotGroups:
     offset: float = 0.02
     t_end: float = 2.0
     spinup: float = 10.0
+    spinup_relax: Optional[float] = None
     nodes_across: int = 80
     tau: Optional[float] = None
     mach: Optional[float] = None
@@ -196,6 +206,8 @@ class CrossSlotGroups:
         require(0.0 < self.a_over_l < 1.0, "a_over_l", f"must lie in (0, 1), got {self.a_over_l}")
         require(abs(self.offset) < 1.0, "offset", f"must lie in (-1, 1), got {self.offset}")
         require(self.nodes_across >= 4, "nodes_across", f"must be >= 4, got {self.nodes_across}")
+        require(self.spinup_relax is None or self.spinup_relax >= 0.0, "spinup_relax",
+                f"must be >= 0 (0: from rest), got {self.spinup_relax}")
         require((self.tau is None) != (self.mach is None), "tau",
                 "give exactly one of tau (outer relaxation time) and mach (u_max/c_s): it fixes "
                 "the lattice time step")
@@ -490,6 +502,16 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
     t0_step = int(round(distance / (ratio * u)))
     steps = t0_step + int(math.ceil(g.t_end * steps_per_t))
     spinup_steps = int(round(g.spinup * steps_per_t))
+    n = g.nodes_across
+    halves = (n % 2 == 0 and n >= 16
+              and round(g.arm_length * 0.5 * n) == 2 * round(g.arm_length * 0.25 * n))
+    relax = g.spinup_relax
+    if relax is None:
+        relax = SPINUP_RELAX if halves and n >= 32 else 0.0
+    require(relax == 0.0 or halves, "case.spinup_relax",
+            f"the spin-up on the half-resolution lattice needs an even nodes_across >= 16 whose "
+            f"arms halve (nodes_across = {n}, arm_length = {g.arm_length:g}); set 0")
+    spinup_coarse = int(round(relax * steps_per_t)) if spinup_steps and relax else 0
     t0_latest = int(math.ceil(distance / u))  # the cell cannot be slower than U on the axis
     groups = asdict(g)
     groups["refinement"] = r
@@ -504,7 +526,8 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
         "Y_D": g.Y_D, "Y_C": g.Y_C, "k_p": k_p, "diffusivity": D, "tau_solute": 4.0 * D + 0.5,
         "refinement": r, "membrane_nodes": 4 * 4 ** r + 2, "triangles": 8 * 4 ** r,
         "mean_edge": edge, "center": [cx, cy, cz], "x_minus_l": x_minus_l,
-        "steps_per_t": steps_per_t, "spinup_steps": spinup_steps, "t0_step": t0_step,
+        "steps_per_t": steps_per_t, "spinup_steps": spinup_steps, "spinup_coarse": spinup_coarse,
+        "spinup_relax": relax, "t0_step": t0_step,
         "t0_step_latest": t0_latest, "steps": steps, "cell_speed_ratio": ratio,
     }
     checks = {"tau_limit": lim, "collision": collision, "kernel": kernel,
@@ -529,6 +552,8 @@ def _sections(res: dict, g: CrossSlotGroups) -> tuple[dict, dict, dict]:
     flow = {"scene": "crossslot", "resolution": L["nodes_across"], "arm_length": g.arm_length,
             "u_mean": L["u_mean"], "tau": L["tau_out"], "viscosity_ratio": g.lambda_mu,
             "wall_offset": 0.5, "spinup_steps": L["spinup_steps"]}
+    if L["spinup_coarse"]:
+        flow["spinup_coarse"] = L["spinup_coarse"]
     mem = {"law": "skalak", "C": g.C, "G_s": L["G_s"],
            "mesh": {"kind": "octahedron", "refinement": L["refinement"], "radius": L["radius"],
                     "center": list(L["center"])}}
@@ -671,7 +696,9 @@ def describe(res: dict) -> str:
         f"{c['membrane_mode_k']:.3g} (inertial {c['membrane_inertial']:.3g}, viscous "
         f"{c['membrane_viscous']:.3g})"
         + (f"; with the Maxwell branch {c['maxwell_ratio']:.3g}" if "maxwell_ratio" in c else ""),
-        f"time: l/U = {L['steps_per_t']:.6g} steps, spin-up {L['spinup_steps']} steps, t = 0 "
+        f"time: l/U = {L['steps_per_t']:.6g} steps, spin-up {L['spinup_steps']} steps"
+        + (f" (on the half-resolution lattice, {L['spinup_steps'] // 2} of its steps, then "
+           f"{L['spinup_coarse']} here)" if L.get("spinup_coarse") else "") + ", t = 0 "
         f"at step {L['t0_step']} (estimate: Faxen speed {L['cell_speed_ratio']:.4g} U; "
         f"{L['t0_step_latest']} at U), {L['steps']} coupled steps",
     ]

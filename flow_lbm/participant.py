@@ -100,6 +100,7 @@ from flow_lbm.crossslot import MAX_CELL_RE, crossslot, min_stable_resolution
 from flow_lbm.ib import KERNELS, Support, sheet_magic
 from flow_lbm.interface import STORAGES
 from flow_lbm.parallel import DistributedFlowSolver, NullWriter, is_root, make_solver
+from flow_lbm.prolong import prolong_fields
 from flow_lbm.units import CS, MACH_LIMIT, SQUARE_DUCT_PEAK_RATIO
 from runtime.caseio import build, require
 from runtime.checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
@@ -169,6 +170,16 @@ class FlowSection:
         Cross-slot wall distance beyond the last node rows, (0, 1].
     spinup_steps : int
         Flow-only steps before the coupled run (cross-slot), >= 0.
+    spinup_coarse : int
+        Cross-slot, grid sequencing (:mod:`flow_lbm.prolong`): with ``k > 0`` the spin-up runs
+        on the lattice with half the nodes across (same U and Re, ``tau - 1/2`` halved) for
+        ``spinup_steps / 2`` of its steps (the same time in units of ``l / U``), is interpolated
+        onto this lattice and relaxes there for ``k`` steps. 0 (default): ``spinup_steps``
+        steps from rest on this lattice. Needs an even ``resolution`` of at least 16, walls at
+        ``wall_offset = 0.5`` and arms whose node count halves. At Re 40, 40 across, 1.5 l/U
+        of relaxation leave the flow within 0.2 % (RMS) of the 10 l/U spin-up from rest, closer
+        than that spin-up's own change from 10 to 12 l/U, at 1/5.7 of its cost
+        (docs/validation/spinup_prolongation.md).
     perturbation : float
         Cross-slot: amplitude, in units of U, of the swirl about the outlet axis added to
         the fluid at rest at the start of the spin-up
@@ -224,6 +235,7 @@ class FlowSection:
     re: float = 0.0
     wall_offset: float = 0.5
     spinup_steps: int = 0
+    spinup_coarse: int = 0
     perturbation: float = 0.0
     background: str = "auto"
     background_dir: str = ""
@@ -260,6 +272,19 @@ class FlowSection:
                     "to match)")
         require(0.0 < self.wall_offset <= 1.0, "wall_offset", "must lie in (0, 1]")
         require(self.spinup_steps >= 0, "spinup_steps", "must be >= 0")
+        require(self.spinup_coarse >= 0, "spinup_coarse", "must be >= 0 (0: from rest)")
+        if self.spinup_coarse:
+            require(self.scene == "crossslot", "spinup_coarse", "only the cross-slot scene has one")
+            require(self.resolution % 2 == 0 and self.resolution >= 16, "spinup_coarse",
+                    f"needs an even resolution >= 16 (the coarse lattice has half), got "
+                    f"{self.resolution}")
+            require(self.wall_offset == 0.5, "spinup_coarse",
+                    f"needs halfway walls (wall_offset = 0.5), got {self.wall_offset}")
+            m_f, m_c = (max(2, int(round(self.arm_length * 0.5 * (n - 1 + 2 * self.wall_offset))))
+                        for n in (self.resolution, self.resolution // 2))
+            require(m_f == 2 * m_c, "spinup_coarse",
+                    f"the arms have {m_f} node layers here and {m_c} on the coarse lattice; "
+                    "choose an arm_length whose layers halve")
         require(0.0 <= abs(self.perturbation) <= 0.5, "perturbation",
                 f"must lie in [-0.5, 0.5] (units of U), got {self.perturbation}")
         require(self.perturbation == 0.0 or self.scene == "crossslot", "perturbation",
@@ -636,7 +661,7 @@ class FlowParticipant(Participant):
                 "tau": float(c.tau), "u_mean": float(u), "re": float(u * width / c.nu),
                 "collision": c.collision, "magic": float(c.resolved_magic),
                 "precision": np.dtype(s.dtype).name, "perturbation": float(c.perturbation),
-                "spinup_steps": int(c.spinup_steps),
+                "spinup_steps": int(c.spinup_steps), "spinup_coarse": int(c.spinup_coarse),
                 "level_every": int(c.check_every) if self.mass_target is not None else 0,
                 "solver": type(s).__name__}
 
@@ -659,8 +684,7 @@ class FlowParticipant(Participant):
         use = (self._cs is not None and n > 0
                and (c.background == "on" or (c.background == "auto" and n >= BACKGROUND_MIN_STEPS)))
         if not use:
-            self._perturb()
-            self._spin_steps(n)
+            self._spin_from_start()
             return {"status": "off"}
         key = self.background_key()
         h = key_hash(key)
@@ -683,8 +707,7 @@ class FlowParticipant(Participant):
                 why = f"unreadable ({exc})"
             print(f"flow: cached background flow {where} refused: {why}; spinning up",
                   file=sys.stderr)
-        self._perturb()
-        self._spin_steps(n)
+        self._spin_from_start()
         st = s.state_arrays()
         if not np.isfinite(st["populations"]).all():
             return {**out, "status": "not saved (not finite)"}
@@ -693,6 +716,54 @@ class FlowParticipant(Participant):
                         {"step": int(s.time_step), "key": key, "hash": h})
         print(f"flow: saved the spun-up flow to {where} (flow.background)", file=sys.stderr)
         return {**out, "status": "saved" if why == "missing" else f"saved (replaced: {why})"}
+
+    def _spin_from_start(self):
+        """The spin-up itself: ``spinup_steps`` from rest (with the perturbation), or the
+        coarse spin-up prolonged onto this lattice and ``spinup_coarse`` steps here."""
+        c = self.cfg
+        if c.spinup_coarse and c.spinup_steps:
+            self._spin_coarse()
+            self._spin_steps(c.spinup_coarse)
+        else:
+            self._perturb()
+            self._spin_steps(c.spinup_steps)
+
+    def _spin_coarse(self):
+        """``spinup_steps / 2`` steps on the cross-slot with half the nodes across (same U and
+        Re: ``tau - 1/2`` halves; the perturbation and the mass levelling as here, every
+        ``check_every / 2`` steps), its density and velocity prolonged onto this lattice
+        (:func:`flow_lbm.prolong.prolong_fields`) as the equilibrium the spin-up continues
+        from."""
+        c = self.cfg
+        u = c.crossslot_u_mean()
+        cs = crossslot(c.resolution // 2, c.arm_length, u, c.wall_offset)
+        ins = tuple(o.boundary(cs.shape) for o in cs.openings)
+        sc = make_solver(cs.shape, 0.5 + 0.5 * (c.tau - 0.5), storage=c.storage,
+                         collision=c.collision, magic=c.resolved_magic, solid=cs.solid,
+                         boundary_links=cs.links, periodic=(False, False, False), inlets=ins,
+                         threads=self.solver.threads)
+        target = sc.interior_mass() if self._levels_mass(sc) else None
+        if c.perturbation != 0.0:
+            sc.initialize(1.0, cs.swirl(c.perturbation * u))
+        every = max(1, c.check_every // 2)
+        n = int(round(c.spinup_steps / 2))
+        bar = Progress(n, "flow coarse spin-up",
+                       enabled=bool(getattr(getattr(self, "context", None), "progress", False)))
+        while n > 0:
+            m = min(n, every - sc.time_step % every)
+            sc.step(m)
+            n -= m
+            if target is not None and sc.time_step % every == 0:
+                sc.level_mass(target)
+            bar.update(sc.time_step)
+        bar.close()
+        try:
+            sc.check_finite()
+        except InstabilityError as e:
+            raise InstabilityError("flow velocity (coarse spin-up)", sc.time_step,
+                                   "the half-resolution lattice", str(e)) from e
+        rho, vel = prolong_fields(sc.density(), sc.velocity(), cs.solid, self.shape, 2)
+        self.solver.initialize(rho, vel)
 
     # ------------------------------------------------------------------ pieces
     @staticmethod
