@@ -238,9 +238,13 @@ class _Signals:
 
 def _startup_text(case, restart: bool) -> str:
     text = "starting " + ", ".join(case.roles)
-    spinup = int((case.sections.get("flow") or {}).get("spinup_steps", 0) or 0)
+    flow = case.sections.get("flow") or {}
+    spinup = int(flow.get("spinup_steps", 0) or 0)
+    coarse = int(flow.get("spinup_coarse", 0) or 0)
     if spinup and not restart:
-        text += f" (the flow spins up alone for {spinup} steps first)"
+        text += (f" (the flow spins up alone first: {spinup // 2} steps on the half-resolution "
+                 f"lattice, then {coarse} here)" if coarse else
+                 f" (the flow spins up alone for {spinup} steps first)")
     return text
 
 
