@@ -31,7 +31,9 @@ Reported (``bench/results/coupled_paper.json``):
 * ``peak_rss_gib``: the largest sum of the resident sets of all participant processes seen
   during a run (sampled from ``/proc`` every 0.2 s);
 * ``re40_run_wall_s_estimate``: the shipped case's coupled steps times ``step_s`` plus its
-  spin-up steps times the measured flow-only spin-up time per step.
+  spin-up times the measured flow-only time per step of this lattice: with grid sequencing
+  (``case.spinup_relax``, the default) the relaxation steps here plus the half-resolution
+  lattice's ``spinup_steps / 2`` steps counted at 1/8 of this lattice's cost (its node count).
 """
 
 from __future__ import annotations
@@ -101,6 +103,7 @@ def paper_data(nodes_across: int, spinup_steps: int = 0) -> dict:
     data["case"]["nodes_across"] = nodes_across
     steps_per_t = expand_case(data)["case"]["lattice"]["steps_per_t"]
     data["case"]["spinup"] = spinup_steps / steps_per_t
+    data["case"]["spinup_relax"] = 0.0  # time the fine lattice's own flow-only step
     data["coupling"]["checkpoint_every"] = 0
     data["coupling"]["plots"] = False
     for role in ("flow", "membrane", "transport"):
@@ -150,11 +153,14 @@ def traffic(flow: dict, shape, fluid_nodes: int, membrane_nodes: int, transport_
             "membrane": membrane_nodes * per_membrane}
 
 
-def load_spinup_steps(nodes_across: int) -> int:
-    """The shipped case's own spin-up (flow-only steps) at ``nodes_across``."""
+def load_spinup_steps(nodes_across: int) -> tuple[int, int]:
+    """The shipped case's own spin-up at ``nodes_across``: its steps (of the half-resolution
+    lattice's length when it is grid-sequenced) and the relaxation steps on this lattice
+    (0: from rest here)."""
     data = load_toml(CASE)
     data["case"]["nodes_across"] = nodes_across
-    return expand_case(data)["case"]["lattice"]["spinup_steps"]
+    lat = expand_case(data)["case"]["lattice"]
+    return int(lat["spinup_steps"]), int(lat.get("spinup_coarse", 0))
 
 
 def main(argv=None):
@@ -196,7 +202,9 @@ def main(argv=None):
     t_transport = tr["transport"] / (bw["pull7_mask_GBs"] * 1e9)
     limited = t_flow + t_transport
     run_steps = int(lat["steps"])
-    spin_steps = int(load_spinup_steps(n))
+    spin_steps, relax = load_spinup_steps(n)
+    # grid-sequenced: spin_steps / 2 steps of the lattice with 1/8 the nodes, then the relaxation
+    spin_equiv = (spin_steps / 2 / 8 + relax) if relax else spin_steps
     result = {
         "case": str(CASE.relative_to(ROOT)), "nodes_across": n, "quick": bool(args.quick),
         "nodes": int(np.prod(shape)), "lattice_shape": list(shape), "fluid_nodes": fluid,
@@ -213,7 +221,9 @@ def main(argv=None):
         "peak_rss_gib": max(r["peak_rss_gib"] for r in runs),
         "spinup_step_s": spin_s,
         "run_coupled_steps": run_steps, "run_spinup_steps": spin_steps,
-        "re40_run_wall_s_estimate": run_steps * med["wall_per_step_s"] + spin_steps * spin_s,
+        "run_spinup_relax_steps": relax,
+        "run_spinup_fine_step_equivalents": spin_equiv,
+        "re40_run_wall_s_estimate": run_steps * med["wall_per_step_s"] + spin_equiv * spin_s,
         "goals": {"fraction_of_limit": 0.6, "peak_rss_gib": 6.0, "re40_run_wall_s": 1800.0},
         "threads": med["threads"],
         "cpu_count": os.cpu_count(),
