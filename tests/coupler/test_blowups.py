@@ -107,6 +107,7 @@ def test_stiff_membrane_blowup_is_a_membrane_instability(tmp_path):
     assert step < 30
 
 
+@pytest.mark.slow  # 20 s; the spin-up's check is the coupled steps' _scan (tested just above)
 def test_spinup_blowup_is_caught_in_the_spinup(tmp_path):
     """A cross-slot far beyond its limits (6 across, U = 0.06, tau = 0.505: cell Reynolds
     number 36; the case checks refuse it, so the test builds the participant and then

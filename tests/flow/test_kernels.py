@@ -46,7 +46,9 @@ def test_fast_matches_reference_periodic(rng, collision, force):
     assert err < ROUNDOFF
 
 
-@pytest.mark.parametrize("collision", ["bgk", "trt"])
+# BGK with a tau field: also the sparse-vs-dense and velocity-output tests; its own compile
+# here is slow-only
+@pytest.mark.parametrize("collision", [pytest.param("bgk", marks=pytest.mark.slow), "trt"])
 def test_fast_matches_reference_tau_field(rng, collision):
     tau = 0.6 + 0.6 * rng.random(SHAPE)
     _, _, err = _pair(rng, SHAPE, collision=collision, tau_field=tau, body_force=(1e-3, 0, 0))
