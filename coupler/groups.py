@@ -710,7 +710,8 @@ def time_origin(run_dir) -> dict:
 
     ``t = 0`` is the first time a membrane node reaches the plane ``x = -l``: the first row of
     ``run.h5`` whose leading edge reaches ``lattice.x_minus_l`` of ``case.resolved.json``,
-    interpolated linearly in time between that row and the one before. The leading edge is
+    interpolated linearly in time between that row and the one before (rows that only hold the
+    last value between two ``diagnostics_every`` steps are left out). The leading edge is
     ``membrane.x_max`` (largest node x) when the membrane reports it, otherwise
     ``membrane.cx + membrane.a1 / 2`` (volume centroid plus half the x extent, exact for a shape
     symmetric in x; approximate for the cell's bullet-like shape in the duct). Diagnostics are
@@ -735,6 +736,9 @@ def time_origin(run_dir) -> dict:
             diag["membrane.a1"], dtype=float)
         how = "cx + a1/2"
     target = res["lattice"]["x_minus_l"]
+    # rows between two diagnostics steps hold the last value: interpolate between fresh ones
+    fresh = np.concatenate(([True], np.diff(xm) != 0))
+    t, xm = t[fresh], xm[fresh]
     hit = np.nonzero(xm >= target)[0]
     t0 = None
     if hit.size:

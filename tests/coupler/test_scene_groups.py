@@ -316,6 +316,21 @@ def test_time_origin_from_the_diagnostics(tmp_path):
     assert got["time"] == pytest.approx(44.4, abs=1e-12) and got["from"] == "cx + a1/2"
 
 
+def test_time_origin_between_fresh_rows_of_held_diagnostics(tmp_path):
+    """Diagnostics every 5 steps, held in between: t = 0 is interpolated between the fresh
+    rows (x_max = 20.3 + 0.5 s reaches 50 at step 59.4), not at the held row before the next."""
+    from runtime.output import RunWriter
+
+    (tmp_path / "case.resolved.json").write_text(json.dumps({"extra": {"case": {"lattice": {
+        "x_minus_l": 50.0, "t0_step": 30, "steps_per_t": 100.0}}}}))
+    with RunWriter(tmp_path, "run") as w:
+        for s in range(80):
+            fresh = s - s % 5
+            w.diagnostics(s, float(s), **{"membrane.x_max": 20.3 + 0.5 * fresh})
+    got = time_origin(tmp_path)
+    assert got["time"] == pytest.approx(59.4, abs=1e-12) and got["from"] == "x_max"
+
+
 def _scaled_membrane_case(tmp_path, factor: float, steps: int):
     """The Re 40 case at 16 across (refinement 3) with G_s and k_c times ``factor``, flow and
     membrane only, given in lattice units (the groups would refuse it)."""

@@ -94,7 +94,7 @@ def run_cell(data: dict, out: Path, steps: int | None = None) -> dict:
     l = lat["l"]
     centre = (0.5 * (nx - 1), 0.5 * (ny - 1), 0.5 * (nz - 1))
     time = np.asarray(d["time"], dtype=float)
-    t0 = time_origin(out)["time"]  # from the held rows: late by < diagnostics_every steps
+    t0 = time_origin(out)["time"]  # interpolated between fresh rows
     return {
         "time": time,
         "t": None if t0 is None else (time - t0) / lat["steps_per_t"],
