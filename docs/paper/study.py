@@ -128,7 +128,9 @@ def sweep_points(root):
             continue
         for point in sorted(sweep.iterdir()):
             run = point / "run"
-            if (run / "summary.json").exists() and (run / "membrane.h5").exists():
+            if not all((run / f).exists() for f in ("summary.json", "run.h5", "membrane.h5")):
+                continue
+            if json.loads((run / "summary.json").read_text()).get("status") == "completed":
                 yield sweep.name, point.name, run
 
 
