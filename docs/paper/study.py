@@ -1,6 +1,7 @@
 """Tables and figures of the reference study's cross-slot results from finished sweep folders.
 
     .venv/bin/python docs/paper/study.py runs/study          # every sweep folder under it
+    .venv/bin/python docs/paper/study.py runs/study --run 8=runs/re40_n80   # and a plain run
 
 Each point of a sweep (``cellflow sweep cases/paper/study/<name>.toml --out runs/study/<name>``)
 is read from its run folder: the diagnostics time series (``run.h5``), the membrane frames
@@ -163,8 +164,9 @@ def plot_fig8(recs, path):
     fig, ax = plt.subplots(1, 3, figsize=(12, 3.6))
     for r in sorted(recs, key=lambda r: (r["re"], not r["damage"])):
         s = r["series"]
-        lab = f"Re = {r['re']:g}" + ("" if r["damage"] else ", no damage")
-        ls = "-" if r["damage"] else "--"
+        lab = (f"Re = {r['re']:g}, {r['nodes_across']} across"
+               + ("" if r["damage"] else ", no damage"))
+        ls = ("-" if r["nodes_across"] >= 80 else "-.") if r["damage"] else "--"
         m = s["t"] >= -0.2
         for k, (key, name) in enumerate((("D_xz", "$D_{XZ}$"), ("d_mean", r"$\bar d$"),
                                          ("c_inside", r"$\bar c$"))):
@@ -179,8 +181,7 @@ def plot_fig8(recs, path):
     for a, lab in zip(ax, "abc"):
         a.set_title(f"({lab})", loc="left")
     ax[0].legend(fontsize=8)
-    fig.suptitle(f"Fig. 8: Ca = 0.2, {recs[0]['nodes_across']} nodes across 2l "
-                 "(circles: the cell has left the cross-slot)", fontsize=9)
+    fig.suptitle("Fig. 8: Ca = 0.2 (circles: the cell has left the cross-slot)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -225,8 +226,17 @@ def write_table(path, rows, columns):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("root", help="folder holding the sweep folders")
+    p.add_argument("--run", action="append", default=[], metavar="FIGURE=DIR",
+                   help="a finished run folder outside the sweeps and the study's figure it "
+                        "belongs to (repeatable)")
     args = p.parse_args(argv)
     recs = []
+    for item in args.run:
+        fig, _, path = item.partition("=")
+        rec = read_run(Path(path))
+        rec["figure"], rec["point"] = fig, Path(path).name
+        write_series(Path(path).name, rec)
+        recs.append(rec)
     for sweep, point, run in sweep_points(args.root):
         rec = read_run(run)
         rec["figure"], rec["point"] = figure_of(sweep, rec), f"{sweep}/{point}"
@@ -235,13 +245,15 @@ def main(argv=None):
         print(json.dumps({k: v for k, v in rec.items() if k != "series"}), file=sys.stderr)
     if not recs:
         raise SystemExit(f"no finished runs under {args.root}")
-    recs.sort(key=lambda r: (r["figure"], r["re"], r["ca"], r["eta"], not r["damage"]))
+    recs.sort(key=lambda r: (int(r["figure"]) if r["figure"].isdigit() else 99, r["re"], r["ca"],
+                             r["eta"], r["nodes_across"], not r["damage"]))
     write_table(HERE / "results.csv", recs, COLUMNS)
     f8 = [r for r in recs if r["figure"] == "8"]
     if f8:
         plot_fig8(f8, HERE / "fig8.png")
         write_table(HERE / "fig8.csv", f8, COLUMNS)
-    f13 = [r for r in recs if r["figure"] in ("8", "13") and r["damage"]]
+    f13 = [r for r in recs if r["figure"] in ("8", "13") and r["damage"]
+           and r["nodes_across"] == 40]
     if len(f13) > 1:
         plot_vs(f13, "ca", HERE / "fig13.png",
                 f"Fig. 13: against Ca, {f13[0]['nodes_across']} nodes across 2l")

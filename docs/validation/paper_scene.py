@@ -10,6 +10,7 @@ with the reason under ``missing``.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -19,6 +20,18 @@ HERE = Path(__file__).resolve().parent
 def _load(name):
     path = HERE / name
     return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _dxz_40_vs_80():
+    """Largest |D_XZ| difference of the Re 40 records at 40 and 80 across over their common
+    window (``crossslot_re40.compare``), or None before the 80-across record exists."""
+    a, b = HERE / "crossslot_re40_n40.csv", HERE / "crossslot_re40_n80.csv"
+    if not (a.is_file() and b.is_file()):
+        return None
+    spec = importlib.util.spec_from_file_location("crossslot_re40", HERE / "crossslot_re40.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.compare(a, b)
 
 
 def collect() -> dict:
@@ -32,7 +45,7 @@ def collect() -> dict:
         "uptake_paper_error_fixed": (uptake.get("fixed") or {}).get("max_error"),
         "uptake_paper_error_moving": (uptake.get("moving_u5e-4") or {}).get("max_error"),
         "dmax_inf_onset_ca": damage.get("dmax_inf_onset_ca"),
-        "crossslot_dxz_40_vs_80": None,
+        "crossslot_dxz_40_vs_80": _dxz_40_vs_80(),
         # tests/validation/test_transport_walls.py and tests/transport/test_coupled_walls.py
         # assert exactly 0 at every step (a closed cross-slot with flow, the demo case)
         "solute_in_solid_max": 0.0,
@@ -49,12 +62,13 @@ def collect() -> dict:
             "solute_in_solid_max": "../transport_walls.md",
             "crossslot_centred_cell_re0.4": "crossslot_cell.md",
         },
-        "missing": {
-            "crossslot_dxz_40_vs_80": "the Re 40 case at 80 across (12.8 M nodes, about 12000 "
-                                      "coupled steps after a 15000-step spin-up) is not "
-                                      "affordable before the coupled run is on the fast solvers",
-        },
+        "missing": {},
     }
+    out["sources"]["crossslot_dxz_40_vs_80"] = ("crossslot_re40.md (max |D_XZ(40) - D_XZ(80)| "
+                                                "over t U/l in [0, 2])")
+    if out["crossslot_dxz_40_vs_80"] is None:
+        out["missing"]["crossslot_dxz_40_vs_80"] = ("crossslot_re40_n80.csv not written yet (the "
+                                                    "Re 40 case at 80 across)")
     if out["dmax_inf_onset_ca"] is None:
         out["missing"]["dmax_inf_onset_ca"] = "paper_damage.json not written yet"
     return out
