@@ -174,6 +174,7 @@ def _serial_ops(scene, ops, collision="trt"):
     return s
 
 
+@pytest.mark.slow  # 24 s cold; tests/flow/test_storage_decomposition.py runs K = 2, 3 by default
 def test_k2_k3_equal_one_rank_and_restart_across_k(tmp_path):
     """K = 2 and 3 on the four scenes (K = 2 also with the blocking exchange, and a duct with a
     force field, a body force and a relaxation time per node, BGK); a state gathered from K = 2 restarts on K = 3 and on

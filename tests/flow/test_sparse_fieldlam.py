@@ -43,8 +43,8 @@ def _sparse_populations(sp, rows, time_step):
 
 @pytest.mark.parametrize("dt, tau_mode", [
     ("f64", "scalar"),
-    ("f32", "field"),
-    pytest.param("f64", "field", marks=pytest.mark.slow),
+    ("f64", "field"),  # the coupled run's variant (viscosity contrast): compiled there anyway
+    pytest.param("f32", "field", marks=pytest.mark.slow),  # 28 s of float32 compile, cold
     pytest.param("f32", "scalar", marks=pytest.mark.slow),
 ])
 def test_sparse_fieldlam_equals_dense(rng, dt, tau_mode):
