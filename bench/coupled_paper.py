@@ -56,10 +56,11 @@ from _stream import machine as _machine  # noqa: E402
 from _stream import pattern_ceilings  # noqa: E402
 from coupled import split  # noqa: E402
 
-from coupler.config import case_from_dict  # noqa: E402
+from coupler.config import load_case  # noqa: E402
 from coupler.groups import expand_case  # noqa: E402
 from flow_lbm.crossslot import crossslot  # noqa: E402
 from coupler.launch import run_case  # noqa: E402
+from coupler.sweep import dump_toml  # noqa: E402
 from runtime.caseio import load_toml  # noqa: E402
 
 CASE = ROOT / "cases" / "paper" / "re40.toml"
@@ -117,7 +118,10 @@ def run_once(nodes_across: int, steps: int, spinup_steps: int = 0) -> dict:
     participants' set-up times and the peak resident set of all of them together."""
     data = paper_data(nodes_across, spinup_steps)
     with tempfile.TemporaryDirectory(prefix="bench-paper-") as tmp:
-        case = case_from_dict(data, str(CASE), steps=steps)
+        # the MPMD participants read the case from its file: write the changed tables to one
+        path = Path(tmp) / "case.toml"
+        path.write_text(dump_toml(data))
+        case = load_case(path, steps=steps)
         sampler = RssSampler(tmp)
         sampler.start()
         t0 = time.perf_counter()
