@@ -48,7 +48,7 @@ from typing import Optional
 
 import numpy as np
 
-from flow_lbm.crossslot import MAX_CELL_RE, min_stable_resolution
+from flow_lbm.crossslot import MAX_CELL_RE, arm_layers, min_stable_resolution
 from flow_lbm.ib import KERNELS, phi
 from flow_lbm.units import CS, MACH_LIMIT, SQUARE_DUCT_PEAK_RATIO, AccuracyWarning, lattice_units
 from membrane_fem.mesh import edges_of, octahedron_sphere
@@ -473,7 +473,7 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
                 "shortens it", AccuracyWarning, stacklevel=3)
 
     # the geometry: arms of m layers beyond the central n x n square (FlowParticipant's formula)
-    m = max(2, int(round(g.arm_length * l)))
+    m = arm_layers(n, g.arm_length)
     nx = nz = n + 2 * m
     cx, cy, cz = g.start * l, 0.5 * (n - 1), 0.5 * (nz - 1) + g.offset * l
     x_minus_l = 0.5 * (nx - 1) - l  # node coordinate of the plane x = -l
@@ -503,8 +503,9 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
     steps = t0_step + int(math.ceil(g.t_end * steps_per_t))
     spinup_steps = int(round(g.spinup * steps_per_t))
     n = g.nodes_across
+    # FlowSection's own condition for flow.spinup_coarse (halfway walls: wall_offset 0.5)
     halves = (n % 2 == 0 and n >= 16
-              and round(g.arm_length * 0.5 * n) == 2 * round(g.arm_length * 0.25 * n))
+              and arm_layers(n, g.arm_length) == 2 * arm_layers(n // 2, g.arm_length))
     relax = g.spinup_relax
     if relax is None:
         relax = SPINUP_RELAX if halves and n >= 32 else 0.0
@@ -646,7 +647,7 @@ def groups_from_sections(flow: dict, membrane: dict, transport: dict) -> dict:
     a = mesh["radius"]
     G_s = membrane["G_s"]
     D = transport["diffusivity"]
-    m = max(2, int(round(flow["arm_length"] * 0.5 * W)))
+    m = arm_layers(n, flow["arm_length"], flow.get("wall_offset", 0.5))
     nz = n + 2 * m
     out = {"re": u * W / nu, "ca": nu * u / G_s, "lambda_mu": lam, "a_over_l": a / l,
            "C": membrane["C"], "pe": u * a / D, "nodes_across": n, "tau": flow["tau"],

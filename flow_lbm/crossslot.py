@@ -310,6 +310,12 @@ def _profile(n, offset, u_mean):
     return u * (u_mean / (0.25 * SQUARE_DUCT_Q_COEFF * a * a))
 
 
+def arm_layers(resolution: int, arm_length: float, wall_offset: float = 0.5) -> int:
+    """Node layers ``m = max(2, round(arm_length l))`` of each arm beyond the central square,
+    ``l = (n - 1 + 2 wall_offset) / 2``: the lattice is ``(n + 2m, n, n + 2m)``."""
+    return max(2, int(round(arm_length * 0.5 * (int(resolution) - 1 + 2 * wall_offset))))
+
+
 def crossslot(resolution: int, arm_length: float, u_mean: float, wall_offset: float = 0.5,
               halfway: bool = False) -> CrossSlot:
     """Build the cross-slot lattice geometry.
@@ -337,7 +343,7 @@ def crossslot(resolution: int, arm_length: float, u_mean: float, wall_offset: fl
     if not 0 < wall_offset <= 1:
         raise ValueError(f"crossslot: wall_offset must be in (0, 1], got {wall_offset}")
     a = 0.5 * (n - 1 + 2 * wall_offset)
-    m = max(2, int(round(arm_length * a)))
+    m = arm_layers(n, arm_length, wall_offset)
     nx = nz = n + 2 * m
     shape = (nx, n, nz)
     c = (0.5 * (nx - 1), 0.5 * (n - 1), 0.5 * (nz - 1))

@@ -96,7 +96,7 @@ from coupler.participant import Participant
 from flow_lbm.background import DEFAULT_DIR, key_hash
 from flow_lbm.boundaries import Inlet
 from flow_lbm.collision import WALL_MAGIC
-from flow_lbm.crossslot import MAX_CELL_RE, crossslot, min_stable_resolution
+from flow_lbm.crossslot import MAX_CELL_RE, arm_layers, crossslot, min_stable_resolution
 from flow_lbm.ib import KERNELS, Support, sheet_magic
 from flow_lbm.interface import STORAGES
 from flow_lbm.parallel import DistributedFlowSolver, NullWriter, is_root, make_solver
@@ -280,7 +280,7 @@ class FlowSection:
                     f"{self.resolution}")
             require(self.wall_offset == 0.5, "spinup_coarse",
                     f"needs halfway walls (wall_offset = 0.5), got {self.wall_offset}")
-            m_f, m_c = (max(2, int(round(self.arm_length * 0.5 * (n - 1 + 2 * self.wall_offset))))
+            m_f, m_c = (arm_layers(n, self.arm_length, self.wall_offset)
                         for n in (self.resolution, self.resolution // 2))
             require(m_f == 2 * m_c, "spinup_coarse",
                     f"the arms have {m_f} node layers here and {m_c} on the coarse lattice; "
@@ -353,7 +353,7 @@ class FlowSection:
         if self.scene != "crossslot":
             return tuple(int(v) for v in self.shape)
         n = self.resolution
-        m = max(2, int(round(self.arm_length * 0.5 * (n - 1 + 2 * self.wall_offset))))
+        m = arm_layers(n, self.arm_length, self.wall_offset)
         return (n + 2 * m, n, n + 2 * m)
 
     @property
@@ -526,7 +526,7 @@ class FlowParticipant(Participant):
         if c.scene == "crossslot":
             # the lattice of flow_lbm.crossslot.crossslot, without building it (declare is cheap)
             n = c.resolution
-            m = max(2, int(round(c.arm_length * 0.5 * (n - 1 + 2 * c.wall_offset))))
+            m = arm_layers(n, c.arm_length, c.wall_offset)
             self.shape = (n + 2 * m, n, n + 2 * m)
         else:
             self.shape = tuple(int(n) for n in c.shape)
