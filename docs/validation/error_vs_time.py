@@ -1,0 +1,248 @@
+"""Run time against error of the coupled cross-slot scene: which settings to choose.
+
+    .venv/bin/python docs/validation/error_vs_time.py --ref runs/re40_n80 \\
+        nodes_across:32=runs/evt/n32 nodes_across:40=runs/evt/n40 \\
+        flow.precision:float32@32=runs/evt/n32_flow_f32 ...
+
+Each run is given as ``GROUP:VALUE=DIR``: ``GROUP`` is the choice varied (``nodes_across``
+for the resolution curve, otherwise a case key such as ``flow.precision``), ``VALUE`` its
+value (``@N`` names the nodes across of a one-factor change) and ``DIR`` a finished run
+folder, or a sweep folder holding one point. Every run is the same case (the study's Re = 40,
+Ca = 0.2 cell, ``cases/paper/re40.toml`` with ``case.t_end`` given) with one choice changed,
+and is compared with the reference run ``--ref`` (the finest resolution affordable):
+
+* ``dxz``: ``max |D_XZ(t) - D_XZ,ref(t)| / max D_XZ,ref`` over ``0 <= t U/l <= t_exit,ref``
+  (the cross-slot window; the run's series interpolated to the reference's times);
+* ``dbar_max``, ``dmax``, ``cbar_exit``: ``|q - q_ref| / |q_ref|`` of the largest
+  area-averaged damage, the largest nodal damage at the end and the volume-averaged solute
+  concentration inside the cell when it leaves the cross-slot region.
+
+The definitions of t = 0, the exit time and the outputs are those of ``docs/paper/study.py``
+(:func:`read_run`). The cost of a run, ``cost_s``, is what it takes from nothing: the flow's
+spin-up (``timings_s.flow.initialize`` of the run that computed it; a run that started from the
+spun-up flow cache takes the figure of the run that saved it, named in the point's ``log.txt``)
+plus its coupled steps at the per-step time of its coupled loop (``(flow.total -
+flow.initialize) / steps run``, which holds for a restarted run too). Where a sweep folder
+``DIR`` has ``DIR.time`` next to it (``real user sys`` of the whole sweep command, bash's
+``time`` with ``TIMEFORMAT="%R %U %S"``), its CPU time is reported too. The observed order of
+convergence with resolution is the least-squares slope of ``log e`` against ``log(1/N)`` over the
+``nodes_across`` runs. For each output, the cheapest run (by wall time) within 1 %, 5 % and
+10 % of the reference is the preset (by ``cost_s``); the reference itself is the fallback.
+
+Writes ``docs/validation/error_vs_time.{csv,png}`` and ``bench/results/error_vs_time.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+sys.path.insert(0, str(ROOT / "docs" / "paper"))
+sys.path.insert(0, str(ROOT))
+
+from study import read_run  # noqa: E402
+
+OUTPUTS = ("dxz", "dbar_max", "dmax", "cbar_exit")
+LEVELS = ((0.01, "preset_1pct"), (0.05, "preset_5pct"), (0.10, "preset_10pct"))
+
+
+def run_folder(path) -> Path:
+    """The run folder of ``path``: itself, or the single point of a sweep folder."""
+    p = Path(path)
+    if (p / "summary.json").exists():
+        return p
+    runs = sorted(q / "run" for q in p.iterdir() if (q / "run" / "summary.json").exists()) \
+        if p.is_dir() else []
+    if len(runs) != 1:
+        raise SystemExit(f"{path}: neither a run folder nor a sweep folder with one finished "
+                         f"point (found {len(runs)})")
+    return runs[0]
+
+
+def cpu_time(path) -> dict:
+    """``{"real_s", "cpu_s"}`` from ``<path>.time`` (the last line), or ``{}``."""
+    f = Path(str(Path(path)).rstrip("/") + ".time")
+    if not f.exists():
+        return {}
+    real, user, sys_ = (float(x) for x in f.read_text().split()[-3:])
+    return {"real_s": real, "cpu_s": user + sys_}
+
+
+def _spinup_cache(run: Path) -> tuple[str | None, str | None]:
+    """``(saved, loaded)``: the spun-up flow cache a run wrote or started from (its point log)."""
+    log = run.parent / "log.txt"
+    saved = loaded = None
+    if log.exists():
+        for line in log.read_text().splitlines():
+            if "saved the spun-up flow to " in line:
+                saved = line.split("saved the spun-up flow to ")[1].split()[0]
+            elif "started from the cached spun-up flow " in line:
+                loaded = line.split("started from the cached spun-up flow ")[1].split()[0]
+    return saved, loaded
+
+
+def cost(run: Path, spinups: dict, spinup_s: float | None = None) -> dict:
+    """Spin-up, per-step and total cost of a run from nothing (module docstring); ``spinups``
+    maps a spun-up flow cache to the spin-up time of the run that saved it."""
+    summ = json.loads((run / "summary.json").read_text())
+    fl = summ["timings_s"]["flow"]
+    steps = int(summ["steps"])
+    ran = steps - int(summ.get("restarted_from", 0))
+    per_step = (fl["total"] - fl["initialize"]) / ran
+    if spinup_s is None:
+        loaded = _spinup_cache(run)[1]
+        spinup_s = spinups.get(loaded) if loaded else fl["initialize"]
+    return {"spinup_s": spinup_s, "step_s": per_step, "steps": steps,
+            "cost_s": None if spinup_s is None else spinup_s + steps * per_step}
+
+
+def errors(rec, ref) -> dict:
+    """Relative errors of ``rec`` against ``ref`` (module docstring)."""
+    t_ref, d_ref = np.asarray(ref["series"]["t"]), np.asarray(ref["series"]["D_xz"], float)
+    t_hi = ref["exit_time"] if ref["exit_time"] is not None else t_ref[-1]
+    t_hi = min(t_hi, float(rec["series"]["t"][-1]))
+    m = (t_ref >= 0.0) & (t_ref <= t_hi)
+    d_run = np.interp(t_ref[m], rec["series"]["t"], np.asarray(rec["series"]["D_xz"], float))
+    out = {"dxz": float(np.max(np.abs(d_run - d_ref[m])) / np.max(np.abs(d_ref[m])))}
+    for k in ("dbar_max", "dmax", "cbar_exit"):
+        q, q0 = rec[k], ref[k]
+        out[k] = None if q is None or q0 is None else float(abs(q - q0) / abs(q0))
+    return out
+
+
+def observed_order(rows, output) -> float | None:
+    """Slope of log e against log(1/N) over the resolution runs (None with fewer than 2)."""
+    pts = [(r["nodes_across"], r[output]) for r in rows
+           if r["group"] == "nodes_across" and r.get(output) and not r["reference"]]
+    if len(pts) < 2:
+        return None
+    n, e = np.array(pts, dtype=float).T
+    return float(-np.polyfit(np.log(n), np.log(e), 1)[0])
+
+
+def presets(rows, output) -> dict:
+    """The cheapest run within each tolerance of the reference (module docstring)."""
+    out = {}
+    for tol, key in LEVELS:
+        ok = [r for r in rows if r["cost_s"] is not None and (
+            r["reference"] or (r.get(output) is not None and r[output] <= tol))]
+        best = min(ok, key=lambda r: r["cost_s"])
+        out[key] = {"label": best["label"], "group": best["group"], "value": best["value"],
+                    "nodes_across": best["nodes_across"], "cost_s": best["cost_s"],
+                    "error": 0.0 if best["reference"] else best[output]}
+    return out
+
+
+def plot(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = {"dxz": "$D_{XZ}(t)$", "dbar_max": r"$\bar d_{max}$", "dmax": "$d_{max}$",
+             "cbar_exit": r"$\bar c$ at exit"}
+    fig, axes = plt.subplots(1, len(OUTPUTS), figsize=(15, 3.8))
+    res = sorted((r for r in rows if r["group"] == "nodes_across" and not r["reference"]),
+                 key=lambda r: r["nodes_across"])
+    others = [r for r in rows if r["group"] != "nodes_across"]
+    for ax, k in zip(axes, OUTPUTS):
+        x = [r["cost_s"] for r in res if r.get(k)]
+        y = [r[k] for r in res if r.get(k)]
+        ax.loglog(x, y, "ko-", label="nodes across (float64, defaults)")
+        for r in res:
+            if r.get(k):
+                ax.annotate(str(r["nodes_across"]), (r["cost_s"], r[k]), fontsize=7,
+                            xytext=(3, 3), textcoords="offset points")
+        for r in others:
+            if r.get(k):
+                ax.loglog([r["cost_s"]], [r[k]], "s", label=f"{r['group']} = {r['value']}")
+        for tol, _ in LEVELS:
+            ax.axhline(tol, color="0.7", lw=0.6, ls=":")
+        ax.set_xlabel("cost of the run from nothing [s]")
+        ax.set_ylabel(f"relative error of {names[k]}")
+        ax.set_title(names[k], fontsize=9)
+    axes[0].legend(fontsize=6)
+    fig.suptitle("Re 40, Ca 0.2 cross-slot: error against the finest run, and its cost "
+                 "(dotted: 1, 5, 10 %)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--ref", required=True, help="the reference run folder")
+    p.add_argument("--ref-spinup-from", metavar="DIR",
+                   help="a run folder whose flow.initialize is the reference's spin-up (when the "
+                        "reference was restarted, its own summary holds the restart's)")
+    p.add_argument("runs", nargs="+", metavar="GROUP:VALUE=DIR")
+    p.add_argument("--out-json", default=str(ROOT / "bench" / "results" / "error_vs_time.json"))
+    p.add_argument("--out-csv", default=str(HERE / "error_vs_time.csv"))
+    p.add_argument("--out-png", default=str(HERE / "error_vs_time.png"))
+    args = p.parse_args(argv)
+
+    ref_dir = run_folder(args.ref)
+    ref = read_run(ref_dir)
+    folders = {item: run_folder(item.partition("=")[2]) for item in args.runs}
+    spinups: dict = {}
+    for run in folders.values():
+        saved = _spinup_cache(run)[0]
+        if saved:
+            spinups[saved] = json.loads((run / "summary.json").read_text())[
+                "timings_s"]["flow"]["initialize"]
+    ref_spin = None
+    if args.ref_spinup_from:
+        ref_spin = json.loads((run_folder(args.ref_spinup_from) / "summary.json").read_text())[
+            "timings_s"]["flow"]["initialize"]
+    rows = [{"label": f"nodes_across:{ref['nodes_across']}", "group": "nodes_across",
+             "value": str(ref["nodes_across"]), "reference": True,
+             "nodes_across": ref["nodes_across"], **cost(ref_dir, spinups, ref_spin),
+             **cpu_time(args.ref), **{k: 0.0 for k in OUTPUTS},
+             **{f"{k}_value": ref[k] for k in ("dbar_max", "dmax", "cbar_exit", "exit_time",
+                                               "dxz_max")}}]
+    for item in args.runs:
+        label, sep, path = item.partition("=")
+        group, _, value = label.partition(":")
+        if not sep or not value:
+            raise SystemExit(f"{item!r}: expected GROUP:VALUE=DIR")
+        run = folders[item]
+        rec = read_run(run)
+        if rec["status"] != "completed":
+            raise SystemExit(f"{path}: the run's status is {rec['status']!r}, not completed")
+        rows.append({"label": label, "group": group, "value": value, "reference": False,
+                     "nodes_across": rec["nodes_across"], **cost(run, spinups),
+                     **cpu_time(path), **errors(rec, ref),
+                     **{f"{k}_value": rec[k] for k in ("dbar_max", "dmax", "cbar_exit",
+                                                       "exit_time", "dxz_max")}})
+    from bench._stream import cpu_model
+
+    result = {"cpu_model": cpu_model(), "reference": str(Path(args.ref).name),
+              "reference_nodes_across": ref["nodes_across"],
+              "definitions": __doc__.split("\n\n")[2].strip(),
+              "outputs": {k: {"observed_order": observed_order(rows, k), **presets(rows, k)}
+                          for k in OUTPUTS},
+              "runs": rows}
+    Path(args.out_json).write_text(json.dumps(result, indent=1) + "\n")
+    cols = ["label", "group", "value", "nodes_across", "cost_s", "spinup_s", "step_s", "cpu_s", *OUTPUTS,
+            "dxz_max_value", "dbar_max_value", "dmax_value", "cbar_exit_value", "exit_time_value"]
+    with open(args.out_csv, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{r[k]:.4g}" if isinstance(r.get(k), float) else r.get(k, ""))
+                        for k in cols})
+    plot(rows, args.out_png)
+    for k in OUTPUTS:
+        print(k, json.dumps(result["outputs"][k]))
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,84 @@
+"""docs/validation/error_vs_time.py: errors, observed order, cost and presets on records whose
+answers are known."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def evt():
+    spec = importlib.util.spec_from_file_location(
+        "error_vs_time", ROOT / "docs" / "validation" / "error_vs_time.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _rec(t, dxz, **scalars):
+    base = {"dbar_max": 0.1, "dmax": 0.2, "cbar_exit": 0.05, "exit_time": 3.0}
+    base.update(scalars)
+    return {"series": {"t": np.asarray(t), "D_xz": np.asarray(dxz)}, **base}
+
+
+def test_errors_against_the_reference(evt):
+    """The D_XZ error is the largest deviation on the reference's times inside [0, t_exit]
+    relative to the reference's peak; the scalars are relative differences."""
+    t = np.linspace(-0.5, 4.0, 451)
+    ref = _rec(t, 0.5 * np.sin(t.clip(0.0)) ** 2)
+    # a bump of height 0.05 at t = 1 (inside the window), a larger one at t = 3.5 (after exit)
+    run_t = np.linspace(-0.5, 4.0, 226)
+    bump = 0.05 * np.exp(-((run_t - 1.0) / 0.1) ** 2) + 0.3 * np.exp(-((run_t - 3.5) / 0.1) ** 2)
+    run = _rec(run_t, 0.5 * np.sin(run_t.clip(0.0)) ** 2 + bump, dbar_max=0.11, dmax=0.1,
+               cbar_exit=None)
+    e = evt.errors(run, ref)
+    peak = np.max(ref["series"]["D_xz"][(t >= 0) & (t <= 3.0)])
+    assert e["dxz"] == pytest.approx(0.05 / peak, rel=2e-3)
+    assert e["dbar_max"] == pytest.approx(0.1)
+    assert e["dmax"] == pytest.approx(0.5)
+    assert e["cbar_exit"] is None
+
+
+def _row(label, n, cost, err, group="nodes_across", reference=False):
+    return {"label": label, "group": group, "value": label, "nodes_across": n,
+            "cost_s": cost, "reference": reference, "dxz": err}
+
+
+def test_observed_order_and_presets(evt):
+    """e = 3 N^-2 gives order 2; presets are the cheapest rows within each tolerance, the
+    reference when none is, and rows without a cost are never chosen."""
+    rows = [_row("ref", 80, 1000.0, 0.0, reference=True)]
+    rows += [_row(str(n), n, 10.0 * n, 3.0 * n ** -2.0) for n in (16, 24, 32)]
+    assert evt.observed_order(rows, "dxz") == pytest.approx(2.0, abs=1e-12)
+    rows.append(_row("cheap-but-unknown-cost", 32, None, 1e-6, group="flow.precision"))
+    rows.append(_row("f32", 32, 200.0, 0.004, group="flow.precision"))
+    p = evt.presets(rows, "dxz")
+    # 3/32^2 = 2.9e-3 at cost 320; the float32 row (0.004 at 200) is cheaper within 1 %
+    assert p["preset_1pct"]["label"] == "f32"
+    # 3/16^2 = 1.2e-2: outside 1 %, inside 5 % and 10 %, and the cheapest (160)
+    assert p["preset_5pct"]["label"] == "16"
+    assert p["preset_10pct"]["label"] == "16"
+    tight = [r for r in rows if r["label"] in ("ref", "16")]
+    assert evt.presets(tight, "dxz")["preset_1pct"]["label"] == "ref"
+
+
+def test_cost_of_a_restarted_run_and_a_cached_spinup(evt, tmp_path):
+    """The per-step time counts only the steps run since the restart; a run that started from
+    the spun-up flow cache is charged the spin-up of the run that saved it."""
+    run = tmp_path / "point" / "run"
+    run.mkdir(parents=True)
+    (run / "summary.json").write_text(json.dumps({
+        "steps": 1000, "restarted_from": 600,
+        "timings_s": {"flow": {"total": 50.0, "initialize": 10.0}}}))
+    (run.parent / "log.txt").write_text(
+        "flow: started from the cached spun-up flow /cache/abc\n")
+    c = evt.cost(run, {"/cache/abc": 123.0})
+    assert c["step_s"] == pytest.approx(40.0 / 400)
+    assert c["cost_s"] == pytest.approx(123.0 + 1000 * 0.1)
+    assert evt.cost(run, {})["cost_s"] is None
+    assert evt.cost(run, {}, spinup_s=7.0)["cost_s"] == pytest.approx(107.0)
