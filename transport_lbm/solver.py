@@ -611,6 +611,8 @@ class TransportSolver:
             w = np.asarray(arrays["window"])
             self.window = None
             self.set_window(w[:3].astype(np.int64), w[3:6].astype(np.int64), float(w[6]))
+            for p in range(7):  # the saved Dirichlet layer, not one at the velocity set now
+                self._src[p][...] = arrays[f"g{p}"]
         self._set_bound(float(np.max(np.abs(self.concentration()))))
         self._last_inflow = float(arrays["last_inflow"])
         if "positions" in arrays:
