@@ -61,7 +61,8 @@ a failure raises :class:`~runtime.errors.InstabilityError` with the step, the no
 
 Storage and ranks. The solver comes from :func:`flow_lbm.parallel.make_solver` and is used
 through :class:`flow_lbm.interface.FlowSolverInterface` only: ``flow.storage`` picks dense or
-sparse populations (the same results bit for bit). Built with ``comm`` of several ranks
+sparse populations (the same results bit for bit), ``flow.precision`` their type (float64 or
+float32; the interface fields stay float64). Built with ``comm`` of several ranks
 (``FlowParticipant(section, case, comm)``), the lattice lies in MPI slabs
 (:class:`flow_lbm.parallel.DistributedFlowSolver`): every rank runs the same coupled loop on
 the same whole-lattice interface fields (the solver assembles the velocity on every rank), the
@@ -112,6 +113,8 @@ from runtime.progress import Progress
 __all__ = ["FlowParticipant", "FlowSection", "macroscopic_velocity"]
 
 SCENES = ("shear", "crossslot", "periodic")
+#: ``flow.precision`` values: the solvers' population types.
+PRECISIONS = ("float64", "float32")
 
 #: ``flow.background = "auto"`` caches spin-ups of at least this many steps: shorter ones
 #: (tests, smoke runs) are not worth a lattice-sized file in the cache.
@@ -217,6 +220,14 @@ class FlowSection:
         whole lattice) or ``"sparse"`` (the fluid nodes only, :mod:`flow_lbm.sparse`; a
         third of the cross-slot's lattice is fluid). Same results (bitwise, tested); the
         checkpoints and the cached spin-up of one storage do not load into the other.
+    precision : str
+        Floating-point type of the populations, force and relaxation-time fields:
+        ``"float64"`` (default) or ``"float32"`` (half the memory; the coarse spin-up too).
+        The interface fields (``flow.velocity``, ``membrane.velocities``) stay float64;
+        checkpoints and cached spin-ups hold the populations in this type and load only
+        into a run of the same precision (part of :meth:`FlowParticipant.background_key`).
+        On the Re 40 cross-slot at 16 across, float32 stays within 1e-6 of float64 on
+        D_XZ(t) and 1e-5 (relative) on c-bar (tests/coupler/test_participant_options.py).
     """
 
     scene: str = "shear"
@@ -243,6 +254,7 @@ class FlowSection:
     output_every: int = 0
     threads: Optional[int] = None
     storage: str = "dense"
+    precision: str = "float64"
 
     def __post_init__(self):
         require(self.scene in SCENES, "scene", f"{self.scene!r} is not one of {', '.join(SCENES)}")
@@ -305,6 +317,8 @@ class FlowSection:
         require(self.output_every >= 0, "output_every", "must be >= 0")
         require(self.threads is None or self.threads >= 1, "threads", "must be >= 1")
         require(self.storage in STORAGES, "storage", f"{self.storage!r}: {' or '.join(STORAGES)}")
+        require(self.precision in PRECISIONS, "precision",
+                f"{self.precision!r}: {' or '.join(PRECISIONS)}")
         if self.scene == "shear":
             speed = self.shear_rate * 0.5 * (self.shape[2] - 1)
             require(speed < 0.1, "shear_rate", f"plate speed {speed:.3g} >= 0.1 (Mach limit)")
@@ -548,11 +562,12 @@ class FlowParticipant(Participant):
 
     # ------------------------------------------------------------------ set-up
     def _build(self, threads):
-        """The scene's solver, of storage ``flow.storage``, through
+        """The scene's solver, of storage ``flow.storage`` and type ``flow.precision``, through
         :func:`flow_lbm.parallel.make_solver` (in MPI slabs when ``self.comm`` has several
         ranks)."""
         c = self.cfg
-        FlowSolver = functools.partial(make_solver, storage=c.storage, comm=self.comm)
+        FlowSolver = functools.partial(make_solver, storage=c.storage, comm=self.comm,
+                                       dtype=np.dtype(c.precision))
         common = dict(collision=c.collision, magic=c.resolved_magic, force_field=True,
                       threads=c.threads or threads, force_magic=c.resolved_membrane_magic)
         if c.scene == "shear":
@@ -739,7 +754,8 @@ class FlowParticipant(Participant):
         cs = crossslot(c.resolution // 2, c.arm_length, u, c.wall_offset)
         ins = tuple(o.boundary(cs.shape) for o in cs.openings)
         sc = make_solver(cs.shape, 0.5 + 0.5 * (c.tau - 0.5), storage=c.storage,
-                         collision=c.collision, magic=c.resolved_magic, solid=cs.solid,
+                         dtype=np.dtype(c.precision), collision=c.collision,
+                         magic=c.resolved_magic, solid=cs.solid,
                          boundary_links=cs.links, periodic=(False, False, False), inlets=ins,
                          threads=self.solver.threads)
         target = sc.interior_mass() if self._levels_mass(sc) else None

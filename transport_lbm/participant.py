@@ -43,6 +43,7 @@ from runtime.errors import CaseError
 from runtime.output import RunWriter, resume_run_writer
 
 from .config import Boundaries
+from .membrane_bc import MEMBRANE_SCHEMES
 from .solver import TransportSolver
 from .walls import check_wall_offset
 from .window import follow, margin_nodes
@@ -70,6 +71,11 @@ class TransportSection:
         Initial concentration outside / inside the membrane.
     boundaries : Boundaries
         Domain faces (``x_lo`` ... ``z_hi`` = ``{kind, value}``); default periodic.
+    membrane_scheme : str
+        Condition on the links the membrane cuts (registry
+        :data:`transport_lbm.membrane_bc.MEMBRANE_SCHEMES`): ``"link_flux"`` (default, the
+        conservative link-flux bounce-back) or ``"gradient"`` (Zhang & Misbah's
+        midpoint-gradient reconstruction, not conservative; docs/transport_membrane_bc.md).
     precision : str
         ``"float64"`` or ``"float32"``.
     output_every : int
@@ -92,6 +98,7 @@ class TransportSection:
     initial_outside: float = 1.0
     initial_inside: float = 0.0
     boundaries: Boundaries = field(default_factory=Boundaries)
+    membrane_scheme: str = "link_flux"
     precision: str = "float64"
     output_every: int = 0
     window: float = 0.0
@@ -101,6 +108,8 @@ class TransportSection:
         require(self.diffusivity_inside is None or self.diffusivity_inside > 0,
                 "diffusivity_inside", "must be > 0")
         require(0.0 <= self.beta <= 1.0, "beta", "must lie in [0, 1]")
+        require(self.membrane_scheme in MEMBRANE_SCHEMES, "membrane_scheme",
+                f"{self.membrane_scheme!r} is not one of {', '.join(MEMBRANE_SCHEMES)}")
         require(self.precision in ("float64", "float32"), "precision", "float64 or float32")
         require(self.output_every >= 0, "output_every", "must be >= 0")
         require(self.window >= 0.0, "window", f"must be >= 0 (0: the whole box), got {self.window}")
@@ -148,7 +157,7 @@ class TransportParticipant(Participant):
         self.solver = s = TransportSolver(
             shape, c.diffusivity, c.diffusivity_inside, collision=c.collision, beta=c.beta,
             boundaries=c.boundaries.as_solver_dict(), dtype=np.dtype(c.precision),
-            reservoir=c.reservoir, solid=solid)
+            membrane=c.membrane_scheme, reservoir=c.reservoir, solid=solid)
         self.solid_max = 0.0
         s.set_velocity(inputs["flow.velocity"])
         self.triangles = None
