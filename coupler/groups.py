@@ -33,7 +33,9 @@ inner) below :data:`TAU_LIMIT` of the collision model, ``Ma > 0.1``, a cell Reyn
 ``Re / W`` above :data:`flow_lbm.crossslot.MAX_CELL_RE`, a mean mesh edge outside
 :data:`EDGE_RANGE` lattice spacings, a membrane beyond the explicit stability estimate
 (:func:`membrane_stability`), a Maxwell time shorter than :data:`MAXWELL_MIN_STEPS` steps or too
-stiff for that estimate, a cell that does not fit the arm or the cross-section.
+stiff for that estimate, a cell that does not fit the arm or the cross-section, and a case
+outside the measured stable region of the scene (:data:`MEASURED_BOUNDS`,
+docs/validation/stability_map.md; warned where the map measured it merely inaccurate).
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ from runtime.errors import CaseError
 from runtime.output import read_diagnostics
 
 __all__ = ["CrossSlotGroups", "TAU_LIMIT", "EDGE_RANGE", "STABILITY_LIMIT", "MAXWELL_MIN_STEPS",
+           "MEASURED_BOUNDS", "measured_bounds", "weber_max",
            "MAXWELL_ACCURACY", "resolve", "expand_case", "groups_from_sections", "membrane_stability",
            "faxen_speed_ratio", "mean_edge", "describe", "time_origin", "is_groups_case"]
 
@@ -75,6 +78,34 @@ STABILITY_LIMIT = 0.5
 0.74, unstable at 0.88 (step 60), 1.05 (step 14), 1.25 (step 7); Re 0.4 stable at 0.66 and
 0.93, unstable at 1.14 (step 11). The limit keeps a factor 1.8 in the ratio (3 in G_s) below
 the lowest onset."""
+MEASURED_BOUNDS = {"weber": 20.0, "weber_nodes": 16, "weber_exponent": 2.982,
+                   "weber_nodes_max": 24, "weber_eta": 10.0, "lattice_G_s": 0.6068459215611192,
+                   "tau_min": 0.51, "soft_ca": 0.5, "soft_tau": 2.0, "eta_max": 10.0,
+                   "eta_nodes_max": 16, "tau_high": 1.0, "weber_accurate": 8.0,
+                   "cell_re_accurate": 2.5, "t_end_coarse": 1.5, "coarse_nodes": 40,
+                   "tau_solute_accurate": 0.505}
+"""The coupled scene's measured bounds (docs/validation/stability_map.md, fitted from
+docs/validation/stability_map.json by docs/validation/stability_map.py): the Re 40 case
+(lambda_mu = 5, damage on) at 12-24 across run to t U/l = 1.5.
+
+Refused (:func:`measured_bounds`): the inertial capillary number ``We = Re Ca = 2 rho U^2 l /
+G_s`` above ``weber (n / weber_nodes)^weber_exponent`` for ``n <= weber_nodes_max`` across and
+``eta < weber_eta`` (the stretched membrane tangles or its node force passes the coupling's bound;
+above ``weber_nodes_max`` nothing was measured and nothing is refused; the membrane viscosity
+``eta >= weber_eta`` was measured stable beyond it); a lattice ``G_s`` above
+``lattice_G_s`` (the node force of a stiff membrane passes the bound); a relaxation time (outer
+or inner) below ``tau_min`` (the flow blows up in the spin-up, though the cell Reynolds number
+is inside :data:`~flow_lbm.crossslot.MAX_CELL_RE`); ``Ca`` above ``soft_ca`` with ``tau_out``
+above ``soft_tau`` (the soft membrane's node force passes the bound); ``eta`` above ``eta_max``
+at up to ``eta_nodes_max`` across with the default Maxwell time (the node force passes the bound
+within the first 40 steps; with some explicit Maxwell times it did not: a warning). Warned (AccuracyWarning):
+``tau_out`` above ``tau_high`` (the membrane volume drifts by more than 2 %: the immersed
+boundary leaks at large tau), ``We`` above ``weber_accurate`` at ``weber_nodes`` across and up to
+``weber_nodes_max`` and ``eta < weber_eta`` (the same), the cell Reynolds number ``Re / W``
+above ``cell_re_accurate`` (the same, near :data:`~flow_lbm.crossslot.MAX_CELL_RE`), ``t_end`` beyond ``t_end_coarse`` with damage below
+``coarse_nodes`` across (the fully damaged cell loses volume or tangles late), the solute's
+relaxation time ``tau_g = 4 D + 1/2`` below ``tau_solute_accurate`` (the transport alone in the
+scene's flow undershoots below zero by more than 1 % of the peak)."""
 CELL_PECLET_MAX = 3.75
 """Largest admissible cell Peclet number of the solute, ``U / D = Pe / a`` in lattice units. The
 bulk D3Q7 hybrid scheme is linearly stable at these speeds for any ``D`` here
@@ -333,6 +364,99 @@ def membrane_stability(*, G_s, C, k_c, mu_in, mu_out, edge, G_1=0.0, K_1=0.0, rh
             "bending_bound": bool(s_bend[i] > s_plane[i])}
 
 
+def weber_max(nodes_across: int, bounds: dict | None = None) -> float:
+    """Largest measured-stable ``Re Ca`` at ``nodes_across`` (:data:`MEASURED_BOUNDS`): the
+    power law through the largest stable points at 16 and 24 across; ``inf`` above the
+    measured resolutions."""
+    b = MEASURED_BOUNDS if bounds is None else bounds
+    if nodes_across > b["weber_nodes_max"]:
+        return math.inf
+    return b["weber"] * (nodes_across / b["weber_nodes"]) ** b["weber_exponent"]
+
+
+def measured_bounds(g: "CrossSlotGroups", *, tau: float, u: float, G_s: float,
+                    tkey: str) -> list[str]:
+    """Refuse a case outside the measured stable region of the coupled scene; return the
+    accuracy warnings of one inside it but outside the measured accurate region
+    (:data:`MEASURED_BOUNDS`, docs/validation/stability_map.md).
+
+    Raises
+    ------
+    CaseError
+        ``case.nodes_across`` (``Re Ca`` above :func:`weber_max`); ``tkey`` (``case.mach`` or
+        ``case.tau``: the lattice ``G_s`` above the measured bound, a relaxation time below
+        ``tau_min``, a soft membrane at a large ``tau_out``); ``case.eta`` (above ``eta_max``
+        with the default Maxwell time).
+    """
+    b = MEASURED_BOUNDS
+    if b is None:
+        return []
+    n = g.nodes_across
+    we = g.re * g.ca
+    cap = weber_max(n) if g.eta < b["weber_eta"] else math.inf
+    page = "docs/validation/stability_map.md"
+    if we > cap * (1 + 1e-12):
+        need = b["weber_nodes"] * (we / b["weber"]) ** (1.0 / b["weber_exponent"])
+        need = min(int(math.ceil(need - 1e-9)), b["weber_nodes_max"] + 1)
+        raise CaseError(
+            f"case.nodes_across: {n} across is below the measured stable bound for the inertial "
+            f"capillary number Re Ca = {we:.4g}: at most {cap:.4g} = {b['weber']:g} (n/"
+            f"{b['weber_nodes']})^{b['weber_exponent']:g} there (the stretched membrane tangles "
+            f"or its node force passes the coupling's bound; {page}); use nodes_across >= {need} "
+            f"or ca <= {cap / g.re:.4g} (or eta >= {b['weber_eta']:g})")
+    if G_s > b["lattice_G_s"] * (1 + 1e-12):
+        raise CaseError(
+            f"{tkey}: the membrane's lattice modulus G_s = {G_s:.4g} is above the measured "
+            f"stable bound {b['lattice_G_s']:g} (Re = {g.re:g}, Ca = {g.ca:g}, {n} across: the "
+            f"node force passes the coupling's bound; {page}); G_s = mu_out U / Ca falls as U^2 "
+            "at fixed groups: lower mach (or tau)")
+    tau_in = 0.5 + g.lambda_mu * (tau - 0.5)
+    if min(tau, tau_in) < b["tau_min"]:
+        raise CaseError(
+            f"{tkey}: the relaxation time {min(tau, tau_in):.5f} is below the measured stable "
+            f"bound {b['tau_min']:g} of the coupled cross-slot (tau 0.505 blew up in the spin-up "
+            f"at Re 40, 16 across; {page}); raise "
+            + ("tau" if g.tau is not None else "mach") + " or nodes_across")
+    if g.ca > b["soft_ca"] and tau > b["soft_tau"]:
+        raise CaseError(
+            f"{tkey}: Ca = {g.ca:g} > {b['soft_ca']:g} with tau_out = {tau:.4g} > "
+            f"{b['soft_tau']:g} is outside the measured stable region (the soft membrane's node "
+            f"force passed the coupling's bound at tau_out 3.8, Re 0.4, Ca 1; {page}); lower "
+            + ("tau" if g.tau is not None else "mach") + f" to tau_out <= {b['soft_tau']:g}")
+    out = []
+    if g.eta > b["eta_max"] and n <= b["eta_nodes_max"]:
+        msg = (f"case.eta: {g.eta:g} at {n} across is above the measured stable {b['eta_max']:g} "
+               "with the default Maxwell time (the node force passed the coupling's bound in the "
+               f"first 40 steps at eta 20 and 40, Re 40, 16 across; {page})")
+        if g.maxwell_time == 0.0:
+            raise CaseError(msg + f"; use eta <= {b['eta_max']:g}, or an explicit maxwell_time")
+        out.append(msg + "; with this maxwell_time the run may hold (eta 40 at t_M of 3.5 and "
+                   "7 steps did, at 1.8 and 14 steps it did not)")
+    if tau > b["tau_high"]:
+        out.append(f"{tkey}: tau_out = {tau:.4g} > {b['tau_high']:g}, where the membrane volume "
+                   f"was measured to drift by more than 2 % ({page}: the immersed boundary leaks "
+                   "at large tau); a lower mach (or tau) lowers it")
+    if n <= b["weber_nodes_max"] and we > b["weber_accurate"] and g.eta < b["weber_eta"]:
+        out.append(f"case.ca: Re Ca = {we:.4g} at {n} across is above the measured accurate "
+                   f"bound {b['weber_accurate']:g} (16 and 24 across): the stretched membrane's "
+                   f"volume drifts by more than 2 % ({page}); more nodes_across")
+    if g.re / n > b["cell_re_accurate"] * (1 + 1e-12):
+        out.append(f"case.nodes_across: the cell Reynolds number Re/W = {g.re / n:.3g} at {n} "
+                   f"across is above the measured accurate {b['cell_re_accurate']:g}: the "
+                   f"membrane volume drifted by more than 2 % at 4.19 ({page}); nodes_across >= "
+                   f"{int(math.ceil(g.re / b['cell_re_accurate'] - 1e-9))}")
+    tau_g = 4.0 * (u * g.a_over_l * 0.5 * n / g.pe) + 0.5
+    if tau_g < b["tau_solute_accurate"]:
+        out.append(f"case.pe: the solute's tau_g = {tau_g:.5f} is below "
+                   f"{b['tau_solute_accurate']:g}, where the transport alone in the scene's flow "
+                   f"undershoots below zero by more than 1 % of the peak ({page}); a lower pe")
+    if g.damage and n < b["coarse_nodes"] and g.t_end > b["t_end_coarse"]:
+        out.append(f"case.t_end: {g.t_end:g} beyond t U/l = {b['t_end_coarse']:g} with damage at "
+                   f"{n} across (< {b['coarse_nodes']}): the fully damaged cell was measured to "
+                   f"lose volume (11 % at 16 across) or tangle (24 across, t U/l = 1.9; {page})")
+    return out
+
+
 def _shortest_maxwell_time(common: dict, mu_s: float, mu_s_dil: float) -> float:
     """Smallest Maxwell time (steps) with the :func:`membrane_stability` ratio at most
     :data:`STABILITY_LIMIT` (bisection in ``log t_M``; the ratio falls as ``t_M`` grows)."""
@@ -445,6 +569,8 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
             f"{el['viscous']:.3g}, the smaller must be <= {STABILITY_LIMIT:g}; G_s = {G_s:.4g}, "
             f"k_c = {k_c:.4g}); a smaller time step (lower tau or mach) or more nodes_across "
             "lowers them")
+    for msg in measured_bounds(g, tau=tau, u=u, G_s=G_s, tkey=tkey):
+        warnings.warn(msg, AccuracyWarning, stacklevel=3)
     t_m = 0.0
     visc = None
     if g.eta > 0.0:

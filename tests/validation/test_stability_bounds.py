@@ -1,0 +1,100 @@
+"""The converter's refusals match the measured stability map (docs/validation/stability_map.md).
+
+``docs/validation/stability_map.json`` holds every point of the map (the ``[case]`` table, the
+measured verdict) and, under ``boundaries``, the pairs that bracket each fitted bound: a point
+just inside (measured stable) and one just outside (measured unstable). The converter
+(:func:`coupler.groups.expand_case`) must accept the first and refuse the second with a
+:class:`~runtime.errors.CaseError` naming the bound's key; the accuracy bounds must warn on the
+measured-inaccurate point and stay silent on the accurate one. Slow: the just-inside point of the
+inertial bound runs to its end.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+import warnings
+from pathlib import Path
+
+import pytest
+
+from coupler.groups import MEASURED_BOUNDS, expand_case
+from flow_lbm.units import AccuracyWarning
+from runtime.errors import CaseError
+
+ROOT = Path(__file__).resolve().parents[2]
+MAP = json.loads((ROOT / "docs" / "validation" / "stability_map.json").read_text())
+POINTS = {p["id"]: p for p in MAP["points"]}
+BOUNDARIES = MAP["boundaries"]
+REFUSALS = [b for b in BOUNDARIES if b["kind"] == "refuse"]
+WARNINGS = [b for b in BOUNDARIES if b["kind"] == "warn"]
+
+
+def _expand(point_id: str):
+    """The converter on a map point's ``[case]`` table; the accuracy warnings it gave."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        expand_case({"case": dict(POINTS[point_id]["case"])})
+    return [str(w.message) for w in caught if issubclass(w.category, AccuracyWarning)]
+
+
+def test_the_map_has_its_boundaries():
+    """Every bound of coupler.groups.MEASURED_BOUNDS is bracketed by two measured points."""
+    assert {b["bound"] for b in BOUNDARIES} >= {"weber", "lattice_G_s", "tau_high"}
+    for b in REFUSALS:
+        assert POINTS[b["inside"]]["verdict"] in ("stable", "stable_inaccurate")
+        assert POINTS[b["outside"]]["verdict"] == "unstable"
+    for b in WARNINGS:
+        assert POINTS[b["inside"]]["verdict"] == "stable"
+        assert POINTS[b["outside"]]["verdict"] == "stable_inaccurate"
+
+
+@pytest.mark.parametrize("b", REFUSALS, ids=lambda b: b["bound"])
+def test_just_inside_is_accepted_and_just_outside_refused(b):
+    _expand(b["inside"])
+    with pytest.raises(CaseError) as err:
+        _expand(b["outside"])
+    msg = str(err.value)
+    assert msg.startswith(b["key"] + ":"), msg
+    assert "stability_map.md" in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("b", WARNINGS, ids=lambda b: b["bound"])
+def test_inaccurate_side_warns(b):
+    assert not any(b["marker"] in m for m in _expand(b["inside"]))
+    got = _expand(b["outside"])
+    assert any(m.startswith(b["key"] + ":") and b["marker"] in m for m in got), got
+
+
+def test_the_bounds_are_the_fitted_ones():
+    """The converter's constants are the values fitted from the map (no copy drifts)."""
+    for name, value in MAP["fitted"].items():
+        assert MEASURED_BOUNDS[name] == pytest.approx(value, rel=1e-9), name
+
+
+@pytest.mark.parametrize("name", ["re0.4", "re40", "re80"])
+def test_shipped_cases_stay_accepted(name):
+    data = tomllib.loads((ROOT / "cases" / "paper" / f"{name}.toml").read_text())
+    expand_case(data)
+
+
+@pytest.mark.slow
+def test_the_just_inside_point_runs(tmp_path):
+    """The stable point next to the inertial bound (Re Ca at 16 across) runs to t U/l = 1.5
+    through the cell's largest deformation, with the membrane volume within the measured drift
+    (+ 50 %); 34 s on two busy cores."""
+    from coupler.config import case_from_dict
+    from coupler.launch import run_case
+
+    b = next(b for b in REFUSALS if b["bound"] == "weber")
+    p = POINTS[b["inside"]]
+    data = {"case": dict(p["case"]), "coupling": {"plots": False, "checkpoint_every": 0},
+            "flow": {"output_every": 0, "background_dir": str(tmp_path / "bg")},
+            "membrane": {"output_every": 0, "diagnostics_every": 5},
+            "transport": {"output_every": 0}}
+    case = case_from_dict(data)
+    summary = run_case(case, tmp_path / "run", transport="inprocess", progress=False)
+    assert summary["status"] == "completed"
+    assert summary["steps"] == case.coupling.steps
+    drift = abs(summary["final"]["membrane.volume_change"])
+    assert drift <= 1.5 * p["measured"]["volume_drift"] + 1e-3
