@@ -79,6 +79,7 @@ POINTS = [
     _p("maxwell", re=40.0, ca=0.2, eta=10.0, maxwell_factor=4.0),
     _p("maxwell", re=40.0, ca=0.2, eta=10.0, maxwell_factor=8.0),
     _p("re_ca", re=100.0, ca=0.2, nodes_across=24),
+    _p("resolution", re=100.0, ca=1.0, nodes_across=24),
     # the explicit membrane bound: stiff membranes (Ca below the study's range)
     _p("ratio", re=0.4, ca=0.003),
     _p("ratio", re=0.4, ca=0.002),
