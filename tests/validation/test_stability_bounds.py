@@ -66,6 +66,25 @@ def test_inaccurate_side_warns(b):
     assert any(m.startswith(b["key"] + ":") and b["marker"] in m for m in got), got
 
 
+def test_the_solute_warning_sits_between_the_measured_transport_runs():
+    """The transport alone: the smallest tau_g without a 1 % undershoot is accepted silently,
+    the next one below it warns (the shipped Re 0.4 case, tau 1, pe chosen for tau_g)."""
+    runs = sorted(MAP["transport"], key=lambda r: r["tau_g"])
+    ok = min((r for r in runs if r["verdict"] == "stable"), key=lambda r: r["tau_g"])
+    bad = max((r for r in runs if r["verdict"] == "stable_inaccurate"), key=lambda r: r["tau_g"])
+    assert bad["tau_g"] < ok["tau_g"] and bad["c_min_rel"] < -0.01 <= ok["c_min_rel"]
+    data = tomllib.loads((ROOT / "cases" / "paper" / "re0.4.toml").read_text())
+    c, n = data["case"], data["case"]["nodes_across"]
+    u_a = (c["tau"] - 0.5) / 3.0 * c["re"] / n * c["a_over_l"] * 0.5 * n  # U a, W = n
+    for r, warned in ((ok, False), (bad, True)):
+        data["case"]["pe"] = u_a / ((r["tau_g"] - 0.5) / 4.0) * (1 - 1e-9)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            out = expand_case(dict(data))
+        assert out["case"]["lattice"]["tau_solute"] == pytest.approx(r["tau_g"], rel=1e-6)
+        assert any(str(w.message).startswith("case.pe:") for w in caught) == warned
+
+
 def test_the_bounds_are_the_fitted_ones():
     """The converter's constants are the values fitted from the map (no copy drifts)."""
     for name, value in MAP["fitted"].items():
