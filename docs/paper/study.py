@@ -9,7 +9,9 @@ is read from its run folder: the diagnostics time series (``run.h5``), the membr
 lattice values). Written next to this file:
 
 * ``results.csv``: one row per run (``figure, re, ca, eta, nodes_across, damage, dxz_max,
-  height_max, dbar_max, dmax, lysis_fraction, cbar_exit, exit_time, t_end, wall_s, point``);
+  height_max, dbar_max, dmax, lysis_fraction, cbar_exit, exit_time, t_end, wall_s,
+  restarted_from, point``: ``wall_s`` sums a sweep point's segments; for a plain run continued
+  with ``--restart`` it is the last segment's, from step ``restarted_from``);
 * ``series/<point>.csv``: t U/l, D_XZ, d-bar, d_max, c-bar, the centroid (x, z)/l of each run;
 * ``fig8.png`` / ``fig8.csv``, ``fig13.png`` / ``fig13.csv`` when their runs are there.
 
@@ -39,7 +41,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 COLUMNS = ("figure", "re", "ca", "eta", "nodes_across", "damage", "dxz_max", "height_max",
            "dbar_max", "dmax", "lysis_fraction", "cbar_exit", "exit_time", "t_end", "wall_s",
-           "point")
+           "restarted_from", "point")
 
 
 def _crossing(t, v, target):
@@ -67,6 +69,17 @@ def frame_extents(membrane_h5, centre, l):
             inside = (np.abs(p[:, 0] - centre[0]) < l) & (np.abs(p[:, 2] - centre[1]) < l)
             out.append((float(g.attrs["time"]), float(p[:, 0].max()), int(inside.sum())))
     return np.array(out, dtype=float).reshape(-1, 3)
+
+
+def _wall(run: Path, summary: dict) -> dict:
+    """``wall_s`` of the whole run: the sum of a sweep point's segments (``../point.json``),
+    else the summary's, which after a restart covers only the steps from ``restarted_from``."""
+    point = run.parent / "point.json"
+    if point.exists():
+        segs = json.loads(point.read_text()).get("runs", [])
+        if segs and all(r.get("wall_s") is not None for r in segs):
+            return {"wall_s": float(sum(r["wall_s"] for r in segs)), "restarted_from": 0}
+    return {"wall_s": summary.get("wall_s"), "restarted_from": summary.get("restarted_from", 0)}
 
 
 def read_run(run_dir) -> dict:
@@ -111,7 +124,7 @@ def read_run(run_dir) -> dict:
         "cbar_exit": float(np.interp(exit_t, t, c_in)) if exit_t is not None else None,
         "exit_time": exit_t,
         "t_end": float(t[-1]),
-        "wall_s": summary.get("wall_s"),
+        **_wall(run, summary),
         "status": summary.get("status"),
         "t0_step": t0,
         "series": {"t": t, "D_xz": d["membrane.D_xz"], "d_mean": d["membrane.d_mean"],

@@ -64,15 +64,15 @@ def write(rec: dict) -> Path:
     return path
 
 
-def compare(coarse_csv, fine_csv, key="membrane.D_xz") -> float:
-    """Largest |D_XZ difference| over the common window t >= 0 of two records."""
+def compare(coarse_csv, fine_csv, key="membrane.D_xz", t_max=None) -> float:
+    """Largest |D_XZ difference| over the common window ``0 <= t (<= t_max)`` of two records."""
     def load(p):
         with open(p) as fh:
             rows = list(csv.DictReader(fh))
         return np.array([float(r["t"]) for r in rows]), np.array([float(r[key]) for r in rows])
     tc, vc = load(coarse_csv)
     tf, vf = load(fine_csv)
-    m = (tc >= 0) & (tc <= min(tc[-1], tf[-1]))
+    m = (tc >= 0) & (tc <= min(tc[-1], tf[-1], np.inf if t_max is None else t_max))
     return float(np.max(np.abs(vc[m] - np.interp(tc[m], tf, vf))))
 
 

@@ -179,9 +179,11 @@ def plot(rows, path):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--ref", required=True, help="the reference run folder")
-    p.add_argument("--ref-spinup-from", metavar="DIR",
-                   help="a run folder whose flow.initialize is the reference's spin-up (when the "
-                        "reference was restarted, its own summary holds the restart's)")
+    p.add_argument("--ref-cost-from", metavar="DIR",
+                   help="an earlier segment of the reference run (the same case, shorter) whose "
+                        "spin-up and per-step time stand for the reference's: a restarted "
+                        "reference's summary holds only the restart, here measured while other "
+                        "runs shared the machine")
     p.add_argument("runs", nargs="+", metavar="GROUP:VALUE=DIR")
     p.add_argument("--out-json", default=str(ROOT / "bench" / "results" / "error_vs_time.json"))
     p.add_argument("--out-csv", default=str(HERE / "error_vs_time.csv"))
@@ -197,13 +199,14 @@ def main(argv=None):
         if saved:
             spinups[saved] = json.loads((run / "summary.json").read_text())[
                 "timings_s"]["flow"]["initialize"]
-    ref_spin = None
-    if args.ref_spinup_from:
-        ref_spin = json.loads((run_folder(args.ref_spinup_from) / "summary.json").read_text())[
-            "timings_s"]["flow"]["initialize"]
+    ref_cost = cost(ref_dir, spinups)
+    if args.ref_cost_from:
+        seg = cost(run_folder(args.ref_cost_from), {})
+        ref_cost.update(spinup_s=seg["spinup_s"], step_s=seg["step_s"],
+                        cost_s=seg["spinup_s"] + ref_cost["steps"] * seg["step_s"])
     rows = [{"label": f"nodes_across:{ref['nodes_across']}", "group": "nodes_across",
              "value": str(ref["nodes_across"]), "reference": True,
-             "nodes_across": ref["nodes_across"], **cost(ref_dir, spinups, ref_spin),
+             "nodes_across": ref["nodes_across"], **ref_cost,
              **cpu_time(args.ref), **{k: 0.0 for k in OUTPUTS},
              **{f"{k}_value": ref[k] for k in ("dbar_max", "dmax", "cbar_exit", "exit_time",
                                                "dxz_max")}}]

@@ -23,15 +23,16 @@ def _load(name):
 
 
 def _dxz_40_vs_80():
-    """Largest |D_XZ| difference of the Re 40 records at 40 and 80 across over their common
-    window (``crossslot_re40.compare``), or None before the 80-across record exists."""
+    """Largest |D_XZ| difference of the Re 40 records at 40 and 80 across over t U/l in
+    [0, 2] (``crossslot_re40.compare``; later the damage softens the 40-across cell, see
+    crossslot_re40.md), or None before the 80-across record exists."""
     a, b = HERE / "crossslot_re40_n40.csv", HERE / "crossslot_re40_n80.csv"
     if not (a.is_file() and b.is_file()):
         return None
     spec = importlib.util.spec_from_file_location("crossslot_re40", HERE / "crossslot_re40.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    return mod.compare(a, b)
+    return mod.compare(a, b, t_max=2.0)
 
 
 def collect() -> dict:
