@@ -126,7 +126,7 @@ def read_run(run_dir) -> dict:
         "t_end": float(t[-1]),
         **_wall(run, summary),
         "status": summary.get("status"),
-        "t0_step": t0,
+        "t0_step": t0, "steps_per_t": spt,
         "series": {"t": t, "D_xz": d["membrane.D_xz"], "d_mean": d["membrane.d_mean"],
                    "d_max": d["membrane.d_max"], "c_inside": c_in,
                    "x_over_l": (np.asarray(d["membrane.cx"]) - centre[0]) / l,

@@ -21,8 +21,9 @@ The definitions of t = 0, the exit time and the outputs are those of ``docs/pape
 (:func:`read_run`). The cost of a run, ``cost_s``, is what it takes from nothing: the flow's
 spin-up (``timings_s.flow.initialize`` of the run that computed it; a run that started from the
 spun-up flow cache takes the figure of the run that saved it, named in the point's ``log.txt``)
-plus its coupled steps at the per-step time of its coupled loop (``(flow.total -
-flow.initialize) / steps run``, which holds for a restarted run too). Where a sweep folder
+plus the coupled steps it needs to reach the reference's ``t_end`` at the per-step time of
+its coupled loop (``(flow.total - flow.initialize) / steps run``, which holds for a restarted
+run too), so that runs of different lengths compare. Where a sweep folder
 ``DIR`` has ``DIR.time`` next to it (``real user sys`` of the whole sweep command, bash's
 ``time`` with ``TIMEFORMAT="%R %U %S"``), its CPU time is reported too. The observed order of
 convergence with resolution is the least-squares slope of ``log e`` against ``log(1/N)`` over the
@@ -54,7 +55,8 @@ LEVELS = ((0.01, "preset_1pct"), (0.05, "preset_5pct"), (0.10, "preset_10pct"))
 
 
 def run_folder(path) -> Path:
-    """The run folder of ``path``: itself, or the single point of a sweep folder."""
+    """The run folder of ``path``: itself, or the single point of a sweep folder (finished or
+    failed)."""
     p = Path(path)
     if (p / "summary.json").exists():
         return p
@@ -88,19 +90,29 @@ def _spinup_cache(run: Path) -> tuple[str | None, str | None]:
     return saved, loaded
 
 
-def cost(run: Path, spinups: dict, spinup_s: float | None = None) -> dict:
+def cost(run: Path, spinups: dict, spinup_s: float | None = None,
+         steps: int | None = None) -> dict:
     """Spin-up, per-step and total cost of a run from nothing (module docstring); ``spinups``
-    maps a spun-up flow cache to the spin-up time of the run that saved it."""
+    maps a spun-up flow cache to the spin-up time of the run that saved it; ``steps``: the
+    coupled steps to charge (default: the run's own)."""
     summ = json.loads((run / "summary.json").read_text())
     fl = summ["timings_s"]["flow"]
-    steps = int(summ["steps"])
-    ran = steps - int(summ.get("restarted_from", 0))
+    ran = int(summ["steps"]) - int(summ.get("restarted_from", 0))
+    steps = int(summ["steps"]) if steps is None else int(steps)
     per_step = (fl["total"] - fl["initialize"]) / ran
     if spinup_s is None:
         loaded = _spinup_cache(run)[1]
         spinup_s = spinups.get(loaded) if loaded else fl["initialize"]
     return {"spinup_s": spinup_s, "step_s": per_step, "steps": steps,
             "cost_s": None if spinup_s is None else spinup_s + steps * per_step}
+
+
+def _failed_step(message: str) -> int | None:
+    """The step an instability message names (``... at step N ...``)."""
+    import re
+
+    m = re.search(r"at step (\d+)", message)
+    return int(m.group(1)) if m else None
 
 
 def errors(rec, ref) -> dict:
@@ -196,16 +208,16 @@ def main(argv=None):
     spinups: dict = {}
     for run in folders.values():
         saved = _spinup_cache(run)[0]
-        if saved:
-            spinups[saved] = json.loads((run / "summary.json").read_text())[
-                "timings_s"]["flow"]["initialize"]
+        timings = json.loads((run / "summary.json").read_text()).get("timings_s")
+        if saved and timings:  # a failed run's summary has no timings
+            spinups[saved] = timings["flow"]["initialize"]
     ref_cost = cost(ref_dir, spinups)
     if args.ref_cost_from:
         seg = cost(run_folder(args.ref_cost_from), {})
         ref_cost.update(spinup_s=seg["spinup_s"], step_s=seg["step_s"],
                         cost_s=seg["spinup_s"] + ref_cost["steps"] * seg["step_s"])
     rows = [{"label": f"nodes_across:{ref['nodes_across']}", "group": "nodes_across",
-             "value": str(ref["nodes_across"]), "reference": True,
+             "value": str(ref["nodes_across"]), "reference": True, "status": "completed",
              "nodes_across": ref["nodes_across"], **ref_cost,
              **cpu_time(args.ref), **{k: 0.0 for k in OUTPUTS},
              **{f"{k}_value": ref[k] for k in ("dbar_max", "dmax", "cbar_exit", "exit_time",
@@ -216,11 +228,23 @@ def main(argv=None):
         if not sep or not value:
             raise SystemExit(f"{item!r}: expected GROUP:VALUE=DIR")
         run = folders[item]
+        summ = json.loads((run / "summary.json").read_text())
+        if summ.get("status") == "failed":
+            lat = json.loads((run / "case.resolved.json").read_text())["extra"]["case"]["lattice"]
+            step = _failed_step(summ.get("error", ""))
+            rows.append({"label": label, "group": group, "value": value, "reference": False,
+                         "nodes_across": lat["nodes_across"], "cost_s": None,
+                         "status": "unstable", "failed_role": summ.get("failed_role"),
+                         "failed_t": None if step is None else
+                         (step - lat["t0_step"]) / lat["steps_per_t"],
+                         "error": summ.get("error")})
+            continue
         rec = read_run(run)
+        to_ref_end = rec["t0_step"] + ref["t_end"] * rec["steps_per_t"]
         if rec["status"] != "completed":
             raise SystemExit(f"{path}: the run's status is {rec['status']!r}, not completed")
         rows.append({"label": label, "group": group, "value": value, "reference": False,
-                     "nodes_across": rec["nodes_across"], **cost(run, spinups),
+                     "status": "completed", "nodes_across": rec["nodes_across"], **cost(run, spinups, steps=round(to_ref_end)),
                      **cpu_time(path), **errors(rec, ref),
                      **{f"{k}_value": rec[k] for k in ("dbar_max", "dmax", "cbar_exit",
                                                        "exit_time", "dxz_max")}})
@@ -233,7 +257,8 @@ def main(argv=None):
                           for k in OUTPUTS},
               "runs": rows}
     Path(args.out_json).write_text(json.dumps(result, indent=1) + "\n")
-    cols = ["label", "group", "value", "nodes_across", "cost_s", "spinup_s", "step_s", "cpu_s", *OUTPUTS,
+    cols = ["label", "group", "value", "nodes_across", "status", "failed_role", "failed_t",
+            "cost_s", "spinup_s", "step_s", "cpu_s", *OUTPUTS,
             "dxz_max_value", "dbar_max_value", "dmax_value", "cbar_exit_value", "exit_time_value"]
     with open(args.out_csv, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols, extrasaction="ignore")

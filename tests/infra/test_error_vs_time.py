@@ -82,3 +82,10 @@ def test_cost_of_a_restarted_run_and_a_cached_spinup(evt, tmp_path):
     assert c["cost_s"] == pytest.approx(123.0 + 1000 * 0.1)
     assert evt.cost(run, {})["cost_s"] is None
     assert evt.cost(run, {}, spinup_s=7.0)["cost_s"] == pytest.approx(107.0)
+
+
+def test_failed_step_is_read_from_the_instability_message(evt):
+    msg = ("participant 'membrane' failed: InstabilityError: numerical instability: membrane "
+           "force at step 1712, node 738 at (79.57, 6.7, 93.39) (in membrane.forces at step 1712)")
+    assert evt._failed_step(msg) == 1712
+    assert evt._failed_step("participant 'flow' failed: MemoryError") is None
