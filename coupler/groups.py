@@ -103,7 +103,8 @@ within the first 40 steps; with some explicit Maxwell times it did not: a warnin
 boundary leaks at large tau), ``We`` above ``weber_accurate`` at ``weber_nodes`` across and up to
 ``weber_nodes_max`` and ``eta < weber_eta`` (the same), the cell Reynolds number ``Re / W``
 above ``cell_re_accurate`` (the same, near :data:`~flow_lbm.crossslot.MAX_CELL_RE`), ``t_end`` beyond ``t_end_coarse`` with damage below
-``coarse_nodes`` across (the fully damaged cell loses volume or tangles late), the solute's
+``coarse_nodes`` across (the fully damaged cell loses volume or tangles late; refused at
+``Re Ca >= weber_accurate``, where it tangled at 24 and 32 across), the solute's
 relaxation time ``tau_g = 4 D + 1/2`` below ``tau_solute_accurate`` (the transport alone in the
 scene's flow undershoots below zero by more than 1 % of the peak)."""
 CELL_PECLET_MAX = 3.75
@@ -383,7 +384,9 @@ def measured_bounds(g: "CrossSlotGroups", *, tau: float, u: float, G_s: float,
     Raises
     ------
     CaseError
-        ``case.nodes_across`` (``Re Ca`` above :func:`weber_max`); ``tkey`` (``case.mach`` or
+        ``case.nodes_across`` (``Re Ca`` above :func:`weber_max`); ``case.t_end`` (beyond
+        ``t_end_coarse`` with damage below ``coarse_nodes`` across at ``Re Ca >=
+        weber_accurate``: the damaged cell tangles late); ``tkey`` (``case.mach`` or
         ``case.tau``: the lattice ``G_s`` above the measured bound, a relaxation time below
         ``tau_min``, a soft membrane at a large ``tau_out``); ``case.eta`` (above ``eta_max``
         with the default Maxwell time).
@@ -451,9 +454,14 @@ def measured_bounds(g: "CrossSlotGroups", *, tau: float, u: float, G_s: float,
                    f"{b['tau_solute_accurate']:g}, where the transport alone in the scene's flow "
                    f"undershoots below zero by more than 1 % of the peak ({page}); a lower pe")
     if g.damage and n < b["coarse_nodes"] and g.t_end > b["t_end_coarse"]:
-        out.append(f"case.t_end: {g.t_end:g} beyond t U/l = {b['t_end_coarse']:g} with damage at "
-                   f"{n} across (< {b['coarse_nodes']}): the fully damaged cell was measured to "
-                   f"lose volume (11 % at 16 across) or tangle (24 across, t U/l = 1.9; {page})")
+        msg = (f"case.t_end: {g.t_end:g} beyond t U/l = {b['t_end_coarse']:g} with damage at "
+               f"{n} across (< {b['coarse_nodes']}): the fully damaged cell was measured to "
+               f"lose volume (11 % at 16 across) or tangle (the membrane force at Re Ca = 8: "
+               f"24 across at t U/l = 1.9, 32 across at 2.1; {page})")
+        if we >= b["weber_accurate"] * (1 - 1e-12) and g.eta < b["weber_eta"]:
+            raise CaseError(msg + f"; use nodes_across >= {b['coarse_nodes']} or t_end <= "
+                            f"{b['t_end_coarse']:g}")
+        out.append(msg)
     return out
 
 

@@ -275,7 +275,7 @@ def test_plan_prints_groups_and_lattice_values(name, capsys):
 def test_tiny_coupled_run_writes_groups_and_lattice_values(tmp_path):
     """The Re 40 case at 16 across with a 66-node mesh: a few coupled steps in-process (Pe 10:
     the shipped Pe 20 is refused at 16 across, cell Peclet number 6.25)."""
-    data = _paper("re40", nodes_across=16, refinement=2, spinup=0.5, pe=10.0)
+    data = _paper("re40", nodes_across=16, refinement=2, spinup=0.5, pe=10.0, t_end=1.0)
     for role in ("flow", "membrane", "transport"):
         data[role]["output_every"] = 0
     data["membrane"]["diagnostics_every"] = 1

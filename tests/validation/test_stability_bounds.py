@@ -117,3 +117,29 @@ def test_the_just_inside_point_runs(tmp_path):
     assert summary["steps"] == case.coupling.steps
     drift = abs(summary["final"]["membrane.volume_change"])
     assert drift <= 1.5 * p["measured"]["volume_drift"] + 1e-3
+
+
+def _late_damage_case(nodes_across, t_end, ca=0.2):
+    """The map's Re 40 case (lambda_mu 5, damage on) at a resolution and a length."""
+    data = tomllib.loads((ROOT / "cases" / "paper" / "re40.toml").read_text())
+    data["case"].update(nodes_across=nodes_across, t_end=t_end, ca=ca, pe=10.0)
+    return {"case": data["case"]}
+
+
+def test_late_damage_below_40_across_is_refused_where_it_tangled():
+    """Re Ca = 8 with damage: 24 across tangled at t U/l = 1.9 and 32 across at 2.1 (the
+    error-vs-time run to 3.8), every point ran to t_end = 1.5; at Re Ca = 4 nothing was
+    measured beyond 1.5, so only a warning; 40 across ran to 4.5."""
+    b = MEASURED_BOUNDS
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", AccuracyWarning)
+        expand_case(_late_damage_case(32, b["t_end_coarse"]))
+        expand_case(_late_damage_case(b["coarse_nodes"], 4.5))
+        for n in (24, 32):
+            with pytest.raises(CaseError) as err:
+                expand_case(_late_damage_case(n, 3.8))
+            assert str(err.value).startswith("case.t_end:"), str(err.value)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        expand_case(_late_damage_case(32, 3.8, ca=0.1))
+    assert any(str(w.message).startswith("case.t_end:") for w in caught)
