@@ -19,6 +19,20 @@ coupled run read here (and removed before the solver's validation):
 ``diagnostics_every`` : int, optional
     Steps between the shape diagnostics (volume, area, centroid, D_xz, Taylor D, inclination);
     the values are held in between (default 1).
+``on_exit`` : str, optional
+    What happens when the cell reaches an opening of the project's cross-slot (any node closer
+    than the delta kernel's half-width ``flow.kernel`` width / 2 to an inlet or outlet layer,
+    where its spreading would lose support nodes and a few steps later the flow would refuse
+    nodes outside the lattice). ``"park"`` (default): the cell is gone and the flow
+    continues: from that step on the membrane returns zero forces and the permeability
+    ``inf`` on every triangle, which the transport reads as "no membrane" (the cell's inside
+    becomes outside fluid, refilled from its neighbours; its c-bar is held at the exit
+    value), and its nodes, damage and viscous branch stay as they were (the positions are
+    still written: the flow interpolates there, spreads zero force, and keeps its inside
+    flags, the viscosity contrast, on the parked cell in the outlet arm; the transport's
+    window parks on them). ``"stop"``: the run stops there with an ``InstabilityError`` ("membrane
+    exit") naming the step and the face. Either way the exit is reported once on stderr
+    and in the diagnostics ``exited`` (0, then 1) and ``exit_step`` (-1 before).
 
 Diagnostics per step: those of :meth:`membrane_fem.solver.Membrane.diagnostics` (volume, area,
 centroid cx/cy/cz, D_xz, a1, a3, height, the node extents x_min/x_max/z_min/z_max, d_mean,
@@ -40,19 +54,22 @@ membrane too stiff for the explicit coupling stops as a ``membrane force`` insta
 
 Checkpoints of a coupled run (:mod:`coupler.restart`): :meth:`Membrane.state_arrays` (positions,
 damage history and factor, viscous branch, step and time), the held diagnostics (with
-``diagnostics_every > 1``), the first-damage record and the reference volume.
+``diagnostics_every > 1``), the first-damage record, the reference volume and the exit step.
 """
 
 from __future__ import annotations
 
+import sys
 from typing import Optional
 
 import numpy as np
 
 from coupler.contract import Declaration
 from coupler.participant import Participant
+from flow_lbm.ib import KERNELS
 from flow_lbm.participant import FlowSection
 from runtime.caseio import build, require, take
+from runtime.errors import InstabilityError
 from runtime.output import RunWriter, resume_run_writer
 
 from .config import MembraneConfig
@@ -60,7 +77,10 @@ from .diagnostics import volume
 from .mesh import read_mesh
 from .solver import Membrane
 
-__all__ = ["MembraneParticipant", "inertia_ellipsoid"]
+__all__ = ["EXIT_CHOICES", "MembraneParticipant", "inertia_ellipsoid"]
+
+#: ``membrane.on_exit``: what a cell that reaches an opening of the cross-slot does.
+EXIT_CHOICES = ("park", "stop")
 
 
 def inertia_ellipsoid(x: np.ndarray, tri: np.ndarray) -> dict:
@@ -116,6 +136,10 @@ class MembraneParticipant(Participant):
             require(0.0 <= self.initial_damage <= 1.0, "membrane.initial_damage",
                     f"must be a number in [0, 1], got {self.initial_damage!r}")
         require(self.diagnostics_every >= 1, "membrane.diagnostics_every", "must be >= 1")
+        self.on_exit = take(section, "on_exit", str, "park", "membrane")
+        require(self.on_exit in EXIT_CHOICES, "membrane.on_exit",
+                f"{self.on_exit!r} is not one of {', '.join(EXIT_CHOICES)}")
+        self._faces = ()  # (axis, lowest, highest coordinate a node may take before it exits)
         self.cfg = build(MembraneConfig, section, "membrane")
         require(self.initial_damage is None or self.cfg.damage is not None,
                 "membrane.initial_damage", "needs a [membrane.damage] table (k_p, Y_D)")
@@ -139,6 +163,10 @@ class MembraneParticipant(Participant):
         that does not fit between its walls (:meth:`flow_lbm.participant.FlowSection.
         sphere_clearance`): it would fail at step 0 or leave the lattice."""
         flow = build(FlowSection, dict(flow_table), "flow")
+        if flow.scene == "crossslot":
+            half = 0.5 * KERNELS[flow.kernel].width
+            shape = flow.lattice_shape
+            self._faces = tuple((a, half, shape[a] - 1 - half) for a in (0, 2))
         center, radius = self._extent()
         clearance, what = flow.sphere_clearance(center)
         c = ", ".join(f"{v:g}" for v in center)
@@ -175,6 +203,7 @@ class MembraneParticipant(Participant):
         m.forces()  # compiles (or loads) the force kernels here, not in the first step's timing
         self._perm = np.zeros(m.n_triangles)
         self.volume0 = None
+        self.exit_step = -1
         self.first_damage = None if self.initial_damage is None else (-1, 0.0, 0.0, 0.0)
         self.nsteps = getattr(context, "nsteps", 0)
         self.writer = None
@@ -190,6 +219,10 @@ class MembraneParticipant(Participant):
 
     def advance(self, stage, step, inputs):
         m = self.membrane
+        if self.exit_step < 0 and self._faces:
+            self._check_exit(step)
+        if self.exit_step >= 0:
+            return self._parked(stage, step, inputs)
         if stage == "forces":
             m.update_damage()
             if self.first_damage is None and m.damage_params is not None and m.d.max() > 0:
@@ -200,6 +233,45 @@ class MembraneParticipant(Participant):
             return {"membrane.forces": f, "membrane.permeability": self._perm}
         m.check_velocities(inputs["membrane.velocities"], step)
         m.move(inputs["membrane.velocities"], dt=1.0)
+        if self.writer is not None and (m.step % self.output_every == 0 or m.step == self.nsteps):
+            self._vel[...] = inputs["membrane.velocities"]
+            self._write()
+        return {"membrane.positions": m.positions}
+
+    def _check_exit(self, step):
+        """Mark the cell gone (``on_exit = "park"``) or stop the run (``"stop"``) once a node
+        is within the kernel half-width of an opening layer."""
+        x = self.membrane.positions
+        for a, lo, hi in self._faces:
+            xmin, xmax = float(x[:, a].min()), float(x[:, a].max())
+            if xmin >= lo and xmax <= hi:
+                continue
+            side = f"{'xyz'[a]} = {0 if xmin < lo else hi + lo:g}"
+            what = (f"the cell reached the opening {side} at step {step} (a node within the "
+                    f"kernel half-width {lo:g} of it; nodes span [{xmin:.3g}, {xmax:.3g}])")
+            if self.on_exit == "stop":
+                raise InstabilityError("membrane exit", step, f"axis {'xyz'[a]}",
+                                       what + '; membrane.on_exit = "park" lets the flow continue')
+            self._park(step)
+            print(f"membrane: {what}; the cell is gone from now on: no forces, permeability "
+                  'inf (no membrane for the solute), nodes parked where they are '
+                  '(membrane.on_exit = "park")', file=sys.stderr)
+            return
+
+    def _park(self, step):
+        self.exit_step = step
+        self._zero_forces = np.zeros_like(self.membrane.positions)
+        self._perm[:] = np.inf
+
+    def _parked(self, stage, step, inputs):
+        """The stages of a cell that has left: zero forces, infinite permeability, fixed nodes (the
+        interpolated velocities are still checked: they are the flow's at the outlet)."""
+        m = self.membrane
+        if stage == "forces":
+            return {"membrane.forces": self._zero_forces, "membrane.permeability": self._perm}
+        m.check_velocities(inputs["membrane.velocities"], step)
+        m.step += 1
+        m.time += 1.0
         if self.writer is not None and (m.step % self.output_every == 0 or m.step == self.nsteps):
             self._vel[...] = inputs["membrane.velocities"]
             self._write()
@@ -232,6 +304,9 @@ class MembraneParticipant(Participant):
             d.update(first_damage_step=float(fd[0]), first_damage_nx=fd[1],
                      first_damage_ny=fd[2], first_damage_nz=fd[3])
             self._diag = d
+        if self._diag.get("exit_step") != float(self.exit_step):
+            self._diag = {**self._diag, "exited": float(self.exit_step >= 0),
+                          "exit_step": float(self.exit_step)}
         return self._diag
 
     def finalize(self):
@@ -250,6 +325,7 @@ class MembraneParticipant(Participant):
             arrays["held_diagnostics"] = np.array([self._diag[k] for k in keys], dtype=np.float64)
         return arrays, {"held_diagnostics": keys,
                         "volume0": None if self.volume0 is None else float(self.volume0),
+                        "exit_step": self.exit_step,
                         "first_damage": None if self.first_damage is None
                         else list(self.first_damage)}
 
@@ -259,5 +335,8 @@ class MembraneParticipant(Participant):
         self._diag = None if keys is None else {
             k: float(v) for k, v in zip(keys, arrays["held_diagnostics"])}
         self.volume0 = meta["volume0"]
+        self.exit_step = -1
+        if int(meta.get("exit_step", -1)) >= 0:
+            self._park(int(meta["exit_step"]))
         fd = meta["first_damage"]
         self.first_damage = None if fd is None else (int(fd[0]), *(float(v) for v in fd[1:]))

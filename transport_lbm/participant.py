@@ -7,6 +7,12 @@ the inside flags and cut links with :mod:`runtime.geometry` and refills the node
 side), then one D3Q7 step. In the ``serial`` scheme these are the values of the same step (the
 moved membrane, the new velocity); in ``concurrent`` those of the previous step.
 
+A permeability ``inf`` on every triangle means that the cell has left the lattice
+(``membrane.on_exit = "park"``, :mod:`membrane_fem.participant`): the membrane is removed once
+(its inside nodes become outside fluid, refilled from their neighbours as any node that changes
+side) and not placed again; ``c_inside`` then holds its value at the exit, and the checkpoints
+keep that state.
+
 Without a membrane in the scene the transport is a passive scalar in the flow. The lattice is the
 flow's (its shape is taken from ``flow.velocity``). Where the flow has walls it writes the
 once-fields ``flow.solid`` (uint8 flags) and ``flow.wall_offset``: the transport then keeps the
@@ -166,6 +172,7 @@ class TransportParticipant(Participant):
             m = self.triangles.shape[0]
             s.set_membrane(np.array(inputs["membrane.positions"]), self.triangles, np.zeros(m),
                            inputs.get("membrane.velocities"))
+            self.gone = False
             s.set_concentration(np.where(s.flags, c.initial_inside, c.initial_outside))
         else:
             s.set_concentration(c.initial_outside)
@@ -207,8 +214,15 @@ class TransportParticipant(Participant):
         s.set_velocity(inputs["flow.velocity"], borrow=True)
         if self.triangles is not None:
             t0 = time.perf_counter()
-            s.set_membrane(inputs["membrane.positions"], self.triangles,
-                           inputs["membrane.permeability"], inputs.get("membrane.velocities"))
+            perm = inputs["membrane.permeability"]
+            if not self.gone and np.isinf(perm).all():
+                # P = inf on every triangle: the cell has left (membrane.on_exit = "park"); its
+                # inside becomes outside fluid (refilled from the neighbours) and stays so
+                s.set_membrane(inputs["membrane.positions"], self.triangles[:0], 0.0)
+                self.gone = True
+            elif not self.gone:
+                s.set_membrane(inputs["membrane.positions"], self.triangles, perm,
+                               inputs.get("membrane.velocities"))
             if self.margin:
                 self._follow(inputs["membrane.positions"])
             self.timings["geometry"] += time.perf_counter() - t0
@@ -227,7 +241,9 @@ class TransportParticipant(Participant):
             out["solute_in_solid_max"] = m = s.solute_in_solid_max(full=False)
             self.solid_max = max(self.solid_max, m)
         if self.triangles is not None:
-            out.update(c_inside=s.mean_inside(), solute_inside=s.solute_inside(),
+            if not self.gone:  # a cell that has left keeps its c-bar at the exit
+                self.c_inside = s.mean_inside()
+            out.update(c_inside=self.c_inside, solute_inside=s.solute_inside(),
                        membrane_flux=s.membrane_flux(), inside_nodes=float(s.flags.sum()))
         if self.margin:
             out["window_nodes"] = float(s.window_nodes)
@@ -241,17 +257,27 @@ class TransportParticipant(Participant):
         if s.solid is not None:
             out["solute_in_solid_max"] = max(self.solid_max, s.solute_in_solid_max())
         if self.triangles is not None:
-            out["c_inside"] = s.mean_inside()
+            out["c_inside"] = self.c_inside if self.gone else s.mean_inside()
         out.update({f"time_{k}_s": v for k, v in self.timings.items()})
         return out
 
     def checkpoint_state(self):
         return self.solver.checkpoint_arrays(), {"total_solute0": self.total0,
                                                  "solute_in_solid_max": self.solid_max,
-                                                 "window_margin": self.margin}
+                                                 "window_margin": self.margin,
+                                                 "membrane_gone": getattr(self, "gone", False),
+                                                 "c_inside": getattr(self, "c_inside", None)}
 
     def restore_state(self, arrays, meta):
+        if meta.get("membrane_gone", False):  # a cell that had left (membrane.on_exit)
+            self.gone, self.c_inside = True, meta["c_inside"]
+            self.solver.load_checkpoint_arrays(arrays, self.triangles[:0])
+            self.solver.set_membrane(arrays["positions"], self.triangles[:0], 0.0)
+            return self._restore_meta(meta)
         self.solver.load_checkpoint_arrays(arrays, self.triangles)
+        self._restore_meta(meta)
+
+    def _restore_meta(self, meta):
         self.total0 = float(meta["total_solute0"])
         self.solid_max = float(meta.get("solute_in_solid_max", 0.0))
         self.margin = int(meta.get("window_margin", 0))
