@@ -71,9 +71,10 @@ def run_folder(path) -> Path:
 def cpu_time(path) -> dict:
     """``{"real_s", "cpu_s"}`` from ``<path>.time`` (the last line), or ``{}``."""
     f = Path(str(Path(path)).rstrip("/") + ".time")
-    if not f.exists():
+    words = f.read_text().split() if f.exists() else []
+    if len(words) < 3:  # absent, or the timing shell was stopped before the command ended
         return {}
-    real, user, sys_ = (float(x) for x in f.read_text().split()[-3:])
+    real, user, sys_ = (float(x) for x in words[-3:])
     return {"real_s": real, "cpu_s": user + sys_}
 
 
