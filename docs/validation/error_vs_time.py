@@ -27,7 +27,8 @@ run too), so that runs of different lengths compare. Where a sweep folder
 ``DIR`` has ``DIR.time`` next to it (``real user sys`` of the whole sweep command, bash's
 ``time`` with ``TIMEFORMAT="%R %U %S"``), its CPU time is reported too. The observed order of
 convergence with resolution is the least-squares slope of ``log e`` against ``log(1/N)`` over the
-``nodes_across`` runs. For each output, the cheapest run (by wall time) within 1 %, 5 % and
+``nodes_across`` runs (``--order-min-nodes``: only those in the asymptotic range;
+``observed_order_all`` keeps the fit over all of them). For each output, the cheapest run (by wall time) within 1 %, 5 % and
 10 % of the reference is the preset (by ``cost_s``); the reference itself is the fallback.
 
 Writes ``docs/validation/error_vs_time.{csv,png}`` and ``bench/results/error_vs_time.json``.
@@ -130,10 +131,12 @@ def errors(rec, ref) -> dict:
     return out
 
 
-def observed_order(rows, output) -> float | None:
-    """Slope of log e against log(1/N) over the resolution runs (None with fewer than 2)."""
+def observed_order(rows, output, min_nodes: int = 0) -> float | None:
+    """Slope of log e against log(1/N) over the resolution runs with at least ``min_nodes``
+    across (None with fewer than 2)."""
     pts = [(r["nodes_across"], r[output]) for r in rows
-           if r["group"] == "nodes_across" and r.get(output) and not r["reference"]]
+           if r["group"] == "nodes_across" and r.get(output) and not r["reference"]
+           and r["nodes_across"] >= min_nodes]
     if len(pts) < 2:
         return None
     n, e = np.array(pts, dtype=float).T
@@ -158,6 +161,7 @@ def plot(rows, path):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     names = {"dxz": "$D_{XZ}(t)$", "dbar_max": r"$\bar d_{max}$", "dmax": "$d_{max}$",
              "cbar_exit": r"$\bar c$ at exit"}
@@ -166,6 +170,7 @@ def plot(rows, path):
                  key=lambda r: r["nodes_across"])
     others = [r for r in rows if r["group"] != "nodes_across"]
     for ax, k in zip(axes, OUTPUTS):
+        res = [r for r in res if r["cost_s"] is not None]
         x = [r["cost_s"] for r in res if r.get(k)]
         y = [r[k] for r in res if r.get(k)]
         ax.loglog(x, y, "ko-", label="nodes across (float64, defaults)")
@@ -174,10 +179,19 @@ def plot(rows, path):
                 ax.annotate(str(r["nodes_across"]), (r["cost_s"], r[k]), fontsize=7,
                             xytext=(3, 3), textcoords="offset points")
         for r in others:
-            if r.get(k):
+            if r.get(k) and r["cost_s"] is not None:
                 ax.loglog([r["cost_s"]], [r[k]], "s", label=f"{r['group']} = {r['value']}")
         for tol, _ in LEVELS:
             ax.axhline(tol, color="0.7", lw=0.6, ls=":")
+        ref = next(r for r in rows if r["reference"])
+        ax.axvline(ref["cost_s"], color="0.4", lw=0.8, ls="--")
+        ax.annotate(f"{ref['nodes_across']} across (reference)", (ref["cost_s"], 0.012),
+                    rotation=90, fontsize=6, ha="right")
+        bad = [f"{r['label']}: unstable at t U/l = {r['failed_t']:.2f} ({r['failed_role']})"
+               for r in rows if r.get("status") == "unstable" and r.get("failed_t") is not None]
+        if bad:
+            ax.text(0.02, 0.02, "\n".join(bad), transform=ax.transAxes, fontsize=6)
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel("cost of the run from nothing [s]")
         ax.set_ylabel(f"relative error of {names[k]}")
         ax.set_title(names[k], fontsize=9)
@@ -197,6 +211,13 @@ def main(argv=None):
                         "spin-up and per-step time stand for the reference's: a restarted "
                         "reference's summary holds only the restart, here measured while other "
                         "runs shared the machine")
+    p.add_argument("--order-min-nodes", type=int, default=0, metavar="N",
+                   help="fit the observed order over the resolution runs with at least N across "
+                        "only (those in the asymptotic range)")
+    p.add_argument("--note", default="", help="a sentence stored with the result")
+    p.add_argument("--spinup-from", action="append", default=[], metavar="DIR",
+                   help="a run folder (not in the table) that saved a spun-up flow cache other "
+                        "runs started from: its spin-up time is charged to them (repeatable)")
     p.add_argument("runs", nargs="+", metavar="GROUP:VALUE=DIR")
     p.add_argument("--out-json", default=str(ROOT / "bench" / "results" / "error_vs_time.json"))
     p.add_argument("--out-csv", default=str(HERE / "error_vs_time.csv"))
@@ -207,7 +228,7 @@ def main(argv=None):
     ref = read_run(ref_dir)
     folders = {item: run_folder(item.partition("=")[2]) for item in args.runs}
     spinups: dict = {}
-    for run in folders.values():
+    for run in [*folders.values(), *(run_folder(d) for d in args.spinup_from)]:
         saved = _spinup_cache(run)[0]
         timings = json.loads((run / "summary.json").read_text()).get("timings_s")
         if saved and timings:  # a failed run's summary has no timings
@@ -254,8 +275,10 @@ def main(argv=None):
     result = {"cpu_model": cpu_model(), "reference": str(Path(args.ref).name),
               "reference_nodes_across": ref["nodes_across"],
               "definitions": __doc__.split("\n\n")[2].strip(),
-              "outputs": {k: {"observed_order": observed_order(rows, k), **presets(rows, k)}
-                          for k in OUTPUTS},
+              "order_min_nodes": args.order_min_nodes, "note": args.note,
+              "outputs": {k: {"observed_order": observed_order(rows, k, args.order_min_nodes),
+                              "observed_order_all": observed_order(rows, k),
+                              **presets(rows, k)} for k in OUTPUTS},
               "runs": rows}
     Path(args.out_json).write_text(json.dumps(result, indent=1) + "\n")
     cols = ["label", "group", "value", "nodes_across", "status", "failed_role", "failed_t",
