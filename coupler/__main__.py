@@ -50,6 +50,8 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("case", help="base case file, or a sweep file with a [sweep] table")
     sw.add_argument("--set", action="append", metavar="KEY=V1,V2,...",
                     help="a dotted case key and its values (repeat for more keys)")
+    sw.add_argument("--together", action="append", metavar="KEY=V1,V2,...",
+                    help="keys varied together, point by point (one axis; lists of one length)")
     sw.add_argument("--out", required=True, help="sweep folder")
     sw.add_argument("--jobs", type=int, default=None,
                     help="points side by side (default: cores // cores per run)")

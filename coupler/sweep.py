@@ -15,6 +15,14 @@ or a sweep file (``cellflow sweep sweep.toml --out DIR``)::
     "case.ca" = [0.1, 0.2, 0.4]
     "case.eta" = [0, 10]
 
+Keys that must change together (a Reynolds number with the viscosity ratio and the Peclet
+number that go with it) go in ``[sweep.together]`` (``--together KEY=V1,V2,...``): lists of
+one length, read point by point, that form one axis of the product, before the others::
+
+    [sweep.together]
+    "case.re" = [0.4, 40]
+    "case.lambda_mu" = [0.5, 5]
+
 Every key is dotted from the case file's top (``case.ca``, ``flow.tau``,
 ``membrane.G_s``).  Each point of the product is a folder ``DIR/<name>`` named from
 its values (``ca=0.1_eta=10``) holding ``case.toml`` (the base with the point's values),
@@ -238,9 +246,10 @@ class Sweep:
     out : Path
         The sweep folder.
     keys : tuple of str
-        The varied dotted keys, in order.
+        The varied dotted keys, in order (the ``together`` keys first).
     points : list of Point
-        The cartesian product of their values (the last key fastest).
+        The cartesian product of their values (the last key fastest; the ``together`` keys
+        one axis).
     jobs : int
         Points run side by side.
     cores_per_job : int
@@ -317,9 +326,40 @@ def _cores_per_run(case) -> int:
     return len(case.roles)
 
 
+def _axes(vary: dict, together: dict | None) -> list:
+    """The product's axes: ``(keys, [values per point])``; the ``together`` keys one axis.
+
+    Raises
+    ------
+    CaseError
+        No key, a key without values, together-lists of unequal length, a key in both.
+    """
+    together = dict(together or {})
+    if not vary and not together:
+        raise CaseError("sweep.vary: no key to vary (give --set KEY=V1,V2,...)")
+    for key, values in {**together, **vary}.items():
+        if not isinstance(values, list) or not values:
+            raise CaseError(f"{key}: give a non-empty list of values to sweep")
+    axes = []
+    if together:
+        both = sorted(set(together) & set(vary))
+        if both:
+            raise CaseError(f"{both[0]}: varied both on its own (sweep.vary, --set) and "
+                            "together with other keys (sweep.together)")
+        lengths = {k: len(v) for k, v in together.items()}
+        first = next(iter(together))
+        for key, n in lengths.items():
+            if n != lengths[first]:
+                raise CaseError(f"{key}: sweep.together lists must have one length: {n} "
+                                f"values, {first} has {lengths[first]}")
+        axes.append((tuple(together), list(zip(*together.values()))))
+    axes += [((k,), [(v,) for v in vals]) for k, vals in vary.items()]
+    return axes
+
+
 def plan_sweep(base, vary: dict, out, *, jobs: int = 0, transport: str | None = None,
                restart: bool = False, retry_failed: bool = False, outputs=None,
-               plots: bool = True) -> Sweep:
+               plots: bool = True, together: dict | None = None) -> Sweep:
     """Build and validate every point of a sweep; write nothing.
 
     Parameters
@@ -329,6 +369,9 @@ def plan_sweep(base, vary: dict, out, *, jobs: int = 0, transport: str | None = 
     vary : dict
         ``{dotted key: list of values}``; the points are their cartesian product (the last
         key varies fastest).
+    together : dict, optional
+        ``{dotted key: list of values}``, lists of one length whose i-th values make one
+        value of a single axis of the product (the first, slowest).
     out : path-like
         The sweep folder.
     jobs : int
@@ -339,15 +382,11 @@ def plan_sweep(base, vary: dict, out, *, jobs: int = 0, transport: str | None = 
     Raises
     ------
     CaseError
-        Naming the key: no key to vary, a key without values, a value the case or a
-        participant refuses (with the point's name), an existing sweep folder without
+        Naming the key: no key to vary, a key without values, ``together`` lists of unequal
+        length or a key both there and in ``vary``, a value the case or a participant refuses (with the point's name), an existing sweep folder without
         ``restart``, a point whose recorded case differs, two points with one folder name.
     """
-    if not vary:
-        raise CaseError("sweep.vary: no key to vary (give --set KEY=V1,V2,...)")
-    for key, values in vary.items():
-        if not isinstance(values, list) or not values:
-            raise CaseError(f"{key}: give a non-empty list of values to sweep")
+    axes = _axes(vary, together)
     if jobs < 0:
         raise CaseError(f"sweep.jobs: must be >= 0 (0: automatic), got {jobs}")
     _check_outputs(outputs)
@@ -362,10 +401,10 @@ def plan_sweep(base, vary: dict, out, *, jobs: int = 0, transport: str | None = 
         raise CaseError(f"--out {out}: holds an earlier sweep; continue it with --restart or "
                         "choose another folder")
     kinds = set()
-    keys = tuple(vary)
+    keys = tuple(k for ks, _ in axes for k in ks)
     points, seen = [], {}
-    for combo in itertools.product(*(vary[k] for k in keys)):
-        values = dict(zip(keys, combo))
+    for combo in itertools.product(*(vals for _, vals in axes)):
+        values = dict(zip(keys, (v for group in combo for v in group)))
         name = point_name(values)
         if name in seen:
             raise CaseError(f"{keys[0]}: points {seen[name]} and {values} share the folder "
@@ -743,14 +782,15 @@ def load_sweep_file(path) -> dict:
     if not isinstance(table, dict):
         raise CaseError("sweep: no [sweep] table")
     unknown = sorted(set(data) - {"sweep"}) or sorted(
-        set(table) - {"base", "vary", "jobs", "transport", "outputs", "plots"})
+        set(table) - {"base", "vary", "together", "jobs", "transport", "outputs", "plots"})
     if unknown:
-        raise CaseError(f"sweep.{unknown[0]}: unknown key (allowed: base, vary, jobs, "
+        raise CaseError(f"sweep.{unknown[0]}: unknown key (allowed: base, vary, together, jobs, "
                         "transport, outputs, plots)")
     if not isinstance(table.get("base"), str):
         raise CaseError("sweep.base: give the base case file (relative to the sweep file)")
-    if not isinstance(table.get("vary", {}), dict):
-        raise CaseError("sweep.vary: expected a table of KEY = [values]")
+    for name in ("vary", "together"):
+        if not isinstance(table.get(name, {}), dict):
+            raise CaseError(f"sweep.{name}: expected a table of KEY = [values]")
     out = dict(table)
     out["base"] = str(Path(path).resolve().parent / table["base"])
     return out
@@ -769,12 +809,19 @@ def sweep_main(args, echo=print) -> int:
         if not eq or not key.strip():
             raise CaseError(f"--set: {item!r} is not KEY=V1,V2,...")
         vary[key.strip()] = parse_values(text, key.strip())
+    together = dict(spec.get("together") or {})
+    for item in getattr(args, "together", None) or ():
+        key, eq, text = item.partition("=")
+        if not eq or not key.strip():
+            raise CaseError(f"--together: {item!r} is not KEY=V1,V2,...")
+        together[key.strip()] = parse_values(text, key.strip())
     outputs = args.outputs.split(",") if args.outputs else spec.get("outputs")
     sweep = plan_sweep(spec["base"], vary, args.out,
                        jobs=args.jobs if args.jobs is not None else int(spec.get("jobs", 0)),
                        transport=args.transport or spec.get("transport"),
                        restart=args.restart, retry_failed=args.retry_failed,
-                       outputs=outputs, plots=not args.no_plots and spec.get("plots", True))
+                       outputs=outputs, plots=not args.no_plots and spec.get("plots", True),
+                       together=together)
     if args.max_points is not None:
         todo = [p for p in sweep.points if p.action in ("run", "restart", "rerun")]
         for p in todo[args.max_points:]:

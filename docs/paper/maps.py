@@ -1,4 +1,4 @@
-"""Figs. 9-12 of the reference study from a run's written fields: damage and solute maps.
+"""Figs. 9-12 and 15 of the reference study from a run's written fields: damage and solute maps.
 
     .venv/bin/python docs/paper/maps.py RUN_DIR --out docs/paper/fig10 --figure 10
     .venv/bin/python docs/paper/maps.py RUN_DIR --out docs/paper/fig12 --figure 12 \\
@@ -10,6 +10,8 @@ surface facing +y, projected on the x-z plane) with the trajectory of the cell's
 (``membrane.cx``, ``membrane.cz`` of ``run.h5``) as a line, (b) seen from the x-axis (the half
 facing +x, towards the opposite inlet, projected on the y-z plane). The triangles are drawn
 back to front with the back faces left out (painter's algorithm on a 2-D projection).
+Fig. 15 (Re 80, the spiral regime) is the same damage figure at the study's t1-t3 of that
+figure (0.30, 0.77, 1.50), with the trajectory drawn in both views (``membrane.cy`` for (b)).
 
 Figs. 11 (Re 0.4) and 12 (Re 40): the solute concentration ``c`` (``concentration`` of
 ``transport.h5``, in units of the inflow concentration) inside the cell in its middle planes,
@@ -55,9 +57,11 @@ import study  # noqa: E402  (the Fig. 8 definitions of t = 0 and the exit)
 
 from runtime.errors import CaseError  # noqa: E402
 
-DAMAGE_FIGURES = {9: 0.4, 10: 40.0}
+DAMAGE_FIGURES = {9: 0.4, 10: 40.0, 15: 80.0}
 SOLUTE_FIGURES = {11: 0.4, 12: 40.0}
 DEFAULT_TIMES = (0.30, 0.61, 0.90)
+#: the study's t1-t3 where a figure has its own (Fig. 15's caption)
+FIGURE_TIMES = {15: (0.30, 0.77, 1.50)}
 COLUMNS = ("figure", "panel", "view", "re", "ca", "eta", "nodes_across", "t_request", "t",
            "frame", "step", "exit_time", "cx", "cy", "cz", "d_max", "d_mean", "dmax_rx",
            "dmax_ry", "dmax_rz", "d_cap_xp", "d_cap_xm", "d_cap_yp", "d_cap_ym", "d_cap_zp",
@@ -287,6 +291,9 @@ def damage_figure(run, figure, times, png, dlim=1.0):
                         label="mass centre")
                 ax.plot([cen[0]], [cen[2]], "+", color="tab:cyan", ms=8)
                 _walls(ax)
+            elif "y_over_l" in s and np.isfinite(s["y_over_l"]).any():
+                ax.plot(s["y_over_l"], s["z_over_l"], "-", color="tab:cyan", lw=1.2)
+                ax.plot([cen[1]], [cen[2]], "+", color="tab:cyan", ms=8)
             ax.set_xlim(lo[cols[0]], hi[cols[0]])
             ax.set_ylim(lo[cols[1]], hi[cols[1]])
             ax.set_aspect("equal")
@@ -441,7 +448,7 @@ def solute_figure(run, figure, times, png):
     return rows
 
 
-def make_figure(run_dir, out, figure: int, times=DEFAULT_TIMES, dlim: float = 1.0):
+def make_figure(run_dir, out, figure: int, times=None, dlim: float = 1.0):
     """Write ``figN.png`` and ``figN.csv`` into ``out``; returns the CSV rows.
 
     Raises
@@ -451,7 +458,9 @@ def make_figure(run_dir, out, figure: int, times=DEFAULT_TIMES, dlim: float = 1.
         anything is written).
     """
     if figure not in DAMAGE_FIGURES and figure not in SOLUTE_FIGURES:
-        raise CaseError(f"--figure: {figure} is not one of 9, 10 (damage), 11, 12 (solute)")
+        raise CaseError(f"--figure: {figure} is not one of 9, 10, 15 (damage), 11, 12 (solute)")
+    if times is None:
+        times = FIGURE_TIMES.get(figure, DEFAULT_TIMES)
     times = tuple(float(t) for t in times)
     if not times:
         raise CaseError("--times: no time given")
@@ -480,15 +489,17 @@ def main(argv=None):
                                "transport.h5)")
     p.add_argument("--out", required=True, help="folder for figN.png and figN.csv")
     p.add_argument("--figure", type=int, required=True,
-                   help="9 or 10: damage maps; 11 or 12: solute in the middle planes")
-    p.add_argument("--times", default=",".join(f"{t:.2f}" for t in DEFAULT_TIMES),
-                   help="t U/l of the columns, comma-separated (default: the study's t1-t3)")
+                   help="9, 10 or 15: damage maps; 11 or 12: solute in the middle planes")
+    p.add_argument("--times", default=None,
+                   help="t U/l of the columns, comma-separated (default: the study's t1-t3: "
+                        "0.30, 0.61, 0.90; for Fig. 15 0.30, 0.77, 1.50)")
     p.add_argument("--dlim", type=float, default=1.0,
                    help="top of the damage colour bar (default 1; another value writes "
                         "figN_d0-DLIM.png)")
     args = p.parse_args(argv)
     try:
-        times = [float(s) for s in args.times.split(",") if s.strip()]
+        times = (None if args.times is None
+                 else [float(s) for s in args.times.split(",") if s.strip()])
     except ValueError:
         raise SystemExit(f"error: --times: {args.times!r} is not a comma-separated list of numbers")
     try:

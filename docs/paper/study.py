@@ -39,9 +39,21 @@ import h5py
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-COLUMNS = ("figure", "re", "ca", "eta", "nodes_across", "damage", "dxz_max", "height_max",
-           "dbar_max", "dmax", "lysis_fraction", "cbar_exit", "exit_time", "t_end", "wall_s",
-           "restarted_from", "point")
+COLUMNS = ("figure", "re", "ca", "eta", "lambda_mu", "pe", "nodes_across", "damage", "dxz_max", "height_max",
+           "dbar_max", "dmax", "lysis_fraction", "cbar_exit", "exit_time", "turn_deg", "t_end",
+           "wall_s", "restarted_from", "point")
+INTS = ("nodes_across", "restarted_from")
+#: lambda_mu and Pe of the study's three cells, for rows tabulated before those columns were
+STUDY_CELLS = {0.4: (0.5, 2.0), 40.0: (5.0, 20.0), 80.0: (7.0, 28.0)}
+#: the design map's cell (cases/paper/study/design_map_inertial.toml): at fixed a, G_s, mu_in,
+#: D and density, lambda_mu = 5 sqrt((Re/40)(0.2/Ca)) and Pe = 20 sqrt(Re Ca / 8); a run is
+#: on the map when its lambda_mu and Pe are within MAP_RTOL of these (the study rounds Re 80's
+#: 7.07 and 28.3 to 7 and 28)
+MAP_RTOL = 0.015
+#: the map's planned points (the two design_map sweep files and the study's Ca = 0.2 runs)
+MAP_GRID = {"re": (0.4, 4.0, 40.0, 80.0), "ca": (0.05, 0.1, 0.2), "eta": (0.0, 40.0)}
+#: the minimum distance from the outlet axis, in l, at which the centroid's angle about it counts
+TURN_R_MIN = 0.05
 
 
 def _crossing(t, v, target):
@@ -54,6 +66,26 @@ def _crossing(t, v, target):
         return float(t[0])
     f = (target - v[i - 1]) / (v[i] - v[i - 1])
     return float(t[i - 1] + f * (t[i] - t[i - 1]))
+
+
+def turn_series(x, y, r_min=TURN_R_MIN):
+    """The angle, in degrees, the point ``(x, y)`` (in l, from the outlet axis) has turned about
+    the axis since the first sample: the running sum of the angle steps between consecutive
+    samples that both lie at least ``r_min`` from it (an angle near the axis means nothing)."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if x.size < 2:
+        return np.zeros_like(x)
+    phi = np.arctan2(y, x)
+    ok = np.hypot(x, y) >= r_min
+    step = np.angle(np.exp(1j * np.diff(phi)))
+    step[~(ok[1:] & ok[:-1])] = 0.0
+    return np.degrees(np.concatenate([[0.0], np.cumsum(step)]))
+
+
+def turn_angle(x, y, r_min=TURN_R_MIN):
+    """How far the point turns about the outlet axis in all (:func:`turn_series`), in degrees,
+    as an absolute value."""
+    return float(abs(turn_series(x, y, r_min)[-1])) if np.size(x) else 0.0
 
 
 def frame_extents(membrane_h5, centre, l):
@@ -94,6 +126,7 @@ def read_run(run_dir) -> dict:
     l = float(lat["l"])
     shape = lat["shape"]
     centre = (0.5 * (shape[0] - 1), 0.5 * (shape[2] - 1))
+    y_centre = 0.5 * (shape[1] - 1)
     fr = frame_extents(run / "membrane.h5", centre, l)
     t0 = _crossing(fr[:, 0], fr[:, 1], lat["x_minus_l"])
     spt = float(lat["steps_per_t"])
@@ -113,8 +146,13 @@ def read_run(run_dir) -> dict:
     a = float(lat["radius"])
     c_in = np.asarray(d.get("transport.c_inside", np.full_like(t, np.nan)), dtype=float)
     exit_t = (t_exit - t0) / spt if t_exit is not None else None
+    x_l = (np.asarray(d["membrane.cx"]) - centre[0]) / l
+    y_l = ((np.asarray(d["membrane.cy"]) - y_centre) / l if "membrane.cy" in d
+           else np.full_like(t, np.nan))
+    z_l = (np.asarray(d["membrane.cz"]) - centre[1]) / l
     rec = {
-        "re": g["re"], "ca": g["ca"], "eta": g["eta"], "nodes_across": lat["nodes_across"],
+        "re": g["re"], "ca": g["ca"], "eta": g["eta"], "lambda_mu": g.get("lambda_mu"),
+        "pe": g.get("pe"), "nodes_across": lat["nodes_across"],
         "damage": bool(g.get("damage", True)),
         "dxz_max": float(np.nanmax(np.asarray(d["membrane.D_xz"])[window])),
         "height_max": float(np.nanmax(np.asarray(d["membrane.height"])[window])),
@@ -123,14 +161,14 @@ def read_run(run_dir) -> dict:
         "lysis_fraction": float(d["membrane.n_full_damage"][-1]) / int(lat["triangles"]),
         "cbar_exit": float(np.interp(exit_t, t, c_in)) if exit_t is not None else None,
         "exit_time": exit_t,
+        "turn_deg": (turn_angle(x_l[window], y_l[window]) if "membrane.cy" in d else None),
         "t_end": float(t[-1]),
         **_wall(run, summary),
         "status": summary.get("status"),
         "t0_step": t0, "steps_per_t": spt,
-        "series": {"t": t, "D_xz": d["membrane.D_xz"], "d_mean": d["membrane.d_mean"],
-                   "d_max": d["membrane.d_max"], "c_inside": c_in,
-                   "x_over_l": (np.asarray(d["membrane.cx"]) - centre[0]) / l,
-                   "z_over_l": (np.asarray(d["membrane.cz"]) - centre[1]) / l},
+        "series": {"t": t, "D_xz": d["membrane.D_xz"], "height": d["membrane.height"],
+                   "d_mean": d["membrane.d_mean"], "d_max": d["membrane.d_max"],
+                   "c_inside": c_in, "x_over_l": x_l, "y_over_l": y_l, "z_over_l": z_l},
     }
     return rec
 
@@ -149,12 +187,48 @@ def sweep_points(root):
 
 
 def figure_of(sweep: str, rec: dict) -> str:
-    """Which of the study's figures a run belongs to (the sweep files' naming)."""
+    """The first of the study's figures a run belongs to (the sweep files' naming): the Ca sweeps
+    8 (Ca = 0.2) and 13, the eta sweeps 14 at Re 0.4 and 40 and 15 at Re 80 (they also make
+    Figs. 16-18)."""
     if sweep.endswith("_ca") or sweep.endswith("_nodamage"):
         return "8" if rec["ca"] == 0.2 else "13"
     if sweep.endswith("_eta"):
-        return "14"
+        return "15" if rec["re"] >= 60 else "14"
     return sweep
+
+
+def series_name(point: str) -> str:
+    """The file name (without ``.csv``) of a run's series under ``series/``."""
+    return point.replace("/", "__")
+
+
+def read_recorded(here: Path) -> list:
+    """The records already in ``here/results.csv``, with their ``series/`` where written: the
+    runs of earlier sessions whose run folders are gone stay in the tables and the figures."""
+    path = Path(here) / "results.csv"
+    if not path.exists():
+        return []
+    recs = []
+    with path.open(newline="") as fh:
+        for row in csv.DictReader(fh):
+            rec = {}
+            for k, v in row.items():
+                if k in ("figure", "point"):
+                    rec[k] = v
+                elif k == "damage":
+                    rec[k] = v == "True"
+                elif v in ("", None):
+                    rec[k] = None
+                else:
+                    rec[k] = int(float(v)) if k in INTS else float(v)
+            if rec.get("lambda_mu") is None and rec.get("re") in STUDY_CELLS:
+                rec["lambda_mu"], rec["pe"] = STUDY_CELLS[rec["re"]]
+            ser = Path(here) / "series" / f"{series_name(rec['point'])}.csv"
+            if ser.exists():
+                data = np.genfromtxt(ser, delimiter=",", names=True)
+                rec["series"] = {n: np.atleast_1d(data[n]) for n in data.dtype.names}
+            recs.append(rec)
+    return recs
 
 
 def write_series(name, rec):
@@ -226,6 +300,89 @@ def plot_vs(recs, key_x, path, title):
     plt.close(fig)
 
 
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def plot_regimes(recs, eta, path, title):
+    """Figs. 16/17: a3/2a, d-bar and c-bar against t U/l for each Re at one eta."""
+    plt = _plt()
+    fig, ax = plt.subplots(1, 3, figsize=(12, 3.6))
+    for r in sorted(recs, key=lambda r: r["re"]):
+        s = r.get("series")
+        if s is None or "height" not in s:
+            continue
+        m = s["t"] >= -0.2
+        for k, key in enumerate(("height", "d_mean", "c_inside")):
+            line, = ax[k].plot(s["t"][m], np.asarray(s[key])[m], "-",
+                               label=f"Re = {r['re']:g}")
+            if r["exit_time"] is not None:
+                ax[k].plot([r["exit_time"]], [np.interp(r["exit_time"], s["t"], s[key])], "o",
+                           mfc="none", color=line.get_color())
+    for a, lab, name in zip(ax, "abc", ("$a_3 / 2a$", r"$\bar d$", r"$\bar c$")):
+        a.set_title(f"({lab})", loc="left")
+        a.set_xlabel("$t U / l$")
+        a.set_ylabel(name)
+    ax[0].legend(fontsize=8)
+    fig.suptitle(title + f" (eta = {eta:g}; circles: the cell has left the cross-slot)",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_fig18(recs, path, title):
+    """Fig. 18: d-bar max against eta, one curve per Re."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(4.6, 3.6))
+    for re in sorted({r["re"] for r in recs}):
+        rr = sorted((r for r in recs if r["re"] == re), key=lambda r: r["eta"])
+        ax.plot([r["eta"] for r in rr], [r["dbar_max"] for r in rr], "o-", label=f"Re = {re:g}")
+    ax.set_xlabel(r"$\eta$")
+    ax.set_ylabel(r"$\bar d_{max}$")
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_turn(recs, path, title):
+    """Fig. 15's trajectory: the mass centre seen along the outlet (z) axis, and the angle it
+    has turned about that axis against t U/l (:func:`turn_series`), one curve per run."""
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.8))
+    for r in sorted(recs, key=lambda r: r["re"]):
+        s = r.get("series")
+        if s is None or "y_over_l" not in s or not np.isfinite(s["y_over_l"]).any():
+            continue
+        m = s["t"] >= 0
+        if r["exit_time"] is not None:
+            m &= s["t"] <= r["exit_time"]
+        lab = f"Re = {r['re']:g}, eta = {r['eta']:g}"
+        ax[0].plot(s["x_over_l"][m], s["y_over_l"][m], "-", label=lab)
+        ax[1].plot(s["t"][m], turn_series(s["x_over_l"][m], s["y_over_l"][m]), "-",
+                   label=lab + f" ({r['turn_deg']:.0f} deg)" if r.get("turn_deg") is not None
+                   else lab)
+    ax[0].plot([-1, 1, 1, -1, -1], [-1, -1, 1, 1, -1], "k-", lw=0.8)
+    ax[0].set_aspect("equal")
+    ax[0].set_xlabel("x / l")
+    ax[0].set_ylabel("y / l")
+    ax[0].set_title("(a) mass centre, seen along z (t = 0 to the exit)", fontsize=8.5)
+    ax[1].set_xlabel("$t U / l$")
+    ax[1].set_ylabel("turn about the z-axis (deg)")
+    ax[1].set_title("(b)", loc="left")
+    ax[1].legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def write_table(path, rows, columns):
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
@@ -236,42 +393,149 @@ def write_table(path, rows, columns):
                         for k in columns})
 
 
+def map_cell(re: float, ca: float) -> tuple:
+    """``(lambda_mu, Pe)`` of the design map's fixed cell at ``(Re, Ca)`` (see ``MAP_RTOL``)."""
+    return 5.0 * np.sqrt(re / 40.0 * 0.2 / ca), 20.0 * np.sqrt(re * ca / 8.0)
+
+
+def on_map(r) -> bool:
+    """Whether a run is a point of the design map: the fixed cell, damage, 40 across."""
+    if not r["damage"] or r["nodes_across"] != 40 or r.get("lambda_mu") is None:
+        return False
+    lam, pe = map_cell(r["re"], r["ca"])
+    return (abs(r["lambda_mu"] / lam - 1) <= MAP_RTOL and abs(r["pe"] / pe - 1) <= MAP_RTOL)
+
+
+def plot_design_map(recs, path, title):
+    """The design map: c-bar at exit, d-bar max and the lysed fraction (membrane at d = 1) on
+    the Re x Ca plane, one row per eta; the value written at each point, an empty circle
+    where a point of ``MAP_GRID`` has no run yet."""
+    plt = _plt()
+    etas = sorted({r["eta"] for r in recs} | set(MAP_GRID["eta"]))
+    res = sorted({r["re"] for r in recs} | set(MAP_GRID["re"]))
+    cas = sorted({r["ca"] for r in recs} | set(MAP_GRID["ca"]))
+    fig, axes = plt.subplots(len(etas), 3, figsize=(12, 3.4 * len(etas)), squeeze=False)
+    cols = (("cbar_exit", r"$\bar c$ at exit", "{:.3g}"), ("dbar_max", r"$\bar d_{max}$", "{:.2g}"),
+            ("lysis_fraction", "lysed fraction (d = 1)", "{:.2g}"))
+    for i, eta in enumerate(etas):
+        for j, (key, name, fmt) in enumerate(cols):
+            ax = axes[i, j]
+            have = {(r["re"], r["ca"]): r for r in recs if r["eta"] == eta}
+            vals = [have[k][key] for k in have if have[k][key] is not None]
+            vmax = max(vals) if vals and max(vals) > 0 else 1.0
+            for re in res:
+                for ca in cas:
+                    r = have.get((re, ca))
+                    v = None if r is None else r[key]
+                    if v is None:
+                        ax.plot(re, ca, "o", mfc="none", mec="0.6", ms=16)
+                        continue
+                    ax.scatter([re], [ca], c=[v], cmap="viridis", vmin=0.0, vmax=vmax, s=260)
+                    ax.annotate(fmt.format(v), (re, ca), textcoords="offset points",
+                                xytext=(0, 11), ha="center", fontsize=7.5)
+            ax.set_xscale("log")
+            ax.set_xlim(min(res) / 2, max(res) * 2)
+            ax.set_ylim(0, max(cas) * 1.25)
+            ax.set_xlabel("Re")
+            ax.set_ylabel("Ca")
+            ax.set_title(f"{name}, eta = {eta:g}", fontsize=9)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def design_map(recs):
+    """The design map's points (:func:`on_map`), one per (Re, Ca, eta) (the latest-listed
+    where two runs share a point), sorted."""
+    pts = {}
+    for r in recs:
+        if on_map(r):
+            pts[(r["eta"], r["re"], r["ca"])] = r
+    return [pts[k] for k in sorted(pts)]
+
+
+def _sort_key(r):
+    return (int(r["figure"]) if str(r["figure"]).isdigit() else 99, r["re"], r["ca"], r["eta"],
+            r["nodes_across"], not r["damage"])
+
+
+def write_figures(recs, here):
+    """Every figure whose runs are in ``recs`` (PNG, and its numbers as CSV next to it)."""
+    f8 = [r for r in recs if r["figure"] == "8"]
+    if f8:
+        plot_fig8(f8, here / "fig8.png")
+        write_table(here / "fig8.csv", f8, COLUMNS)
+    f13 = [r for r in recs if r["figure"] in ("8", "13") and r["damage"]
+           and r["nodes_across"] == 40 and r["eta"] == 0]
+    if len(f13) > 1:
+        plot_vs(f13, "ca", here / "fig13.png",
+                f"Fig. 13: against Ca, {f13[0]['nodes_across']} nodes across 2l")
+        write_table(here / "fig13.csv", sorted(f13, key=lambda r: (r["re"], r["ca"])), COLUMNS)
+    # the eta figures: Ca = 0.2 with damage at 40 across (eta = 0 from the Ca sweeps)
+    visc = [r for r in recs if r["damage"] and r["nodes_across"] == 40 and r["ca"] == 0.2
+            and r["figure"] in ("8", "14", "15")]
+    f14 = [r for r in visc if r["re"] < 60]
+    if len({r["eta"] for r in f14}) > 1:
+        plot_vs(f14, "eta", here / "fig14.png", "Fig. 14: against eta, Ca = 0.2, 40 nodes across 2l")
+        write_table(here / "fig14.csv", sorted(f14, key=lambda r: (r["re"], r["eta"])), COLUMNS)
+    for fig, eta in (("16", 10.0), ("17", 40.0)):
+        rr = [r for r in visc if r["eta"] == eta]
+        if len(rr) > 1:
+            plot_regimes(rr, eta, here / f"fig{fig}.png",
+                         f"Fig. {fig}: the three regimes, Ca = 0.2, 40 nodes across 2l")
+            write_table(here / f"fig{fig}.csv", sorted(rr, key=lambda r: r["re"]), COLUMNS)
+    if len({r["eta"] for r in visc}) > 1:
+        plot_fig18(visc, here / "fig18.png", "Fig. 18: Ca = 0.2, 40 nodes across 2l")
+        write_table(here / "fig18.csv", sorted(visc, key=lambda r: (r["re"], r["eta"])), COLUMNS)
+    dm = design_map(recs)
+    if dm:
+        cost = sum(r["wall_s"] or 0.0 for r in dm)
+        plot_design_map(dm, here / "design_map.png",
+                        f"Delivery design map: one cell (lambda_mu, Pe from Re and Ca), 40 nodes "
+                        f"across 2l; {len(dm)} runs, {cost / 3600:.1f} h of run time")
+        write_table(here / "design_map.csv", dm, COLUMNS)
+    turn = [r for r in visc if r["eta"] == 10.0]
+    if any(r["re"] >= 60 for r in turn):
+        plot_turn(turn, here / "fig15_turn.png",
+                  "Fig. 15: the mass centre's path, eta = 10, Ca = 0.2, 40 nodes across 2l")
+        write_table(here / "fig15_turn.csv", sorted(turn, key=lambda r: r["re"]), COLUMNS)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("root", help="folder holding the sweep folders")
     p.add_argument("--run", action="append", default=[], metavar="FIGURE=DIR",
                    help="a finished run folder outside the sweeps and the study's figure it "
                         "belongs to (repeatable)")
+    p.add_argument("--no-recorded", action="store_true",
+                   help="tabulate only the run folders found, not the rows already in "
+                        "results.csv whose folders are not there")
     args = p.parse_args(argv)
     recs = []
     for item in args.run:
         fig, _, path = item.partition("=")
         rec = read_run(Path(path))
         rec["figure"], rec["point"] = fig, Path(path).name
-        write_series(Path(path).name, rec)
+        write_series(series_name(rec["point"]), rec)
         recs.append(rec)
     for sweep, point, run in sweep_points(args.root):
         rec = read_run(run)
         rec["figure"], rec["point"] = figure_of(sweep, rec), f"{sweep}/{point}"
-        write_series(f"{sweep}__{point}", rec)
+        write_series(series_name(rec["point"]), rec)
         recs.append(rec)
         print(json.dumps({k: v for k, v in rec.items() if k != "series"}), file=sys.stderr)
+    found = len(recs)
+    if not args.no_recorded:
+        have = {r["point"] for r in recs}
+        recs += [r for r in read_recorded(HERE) if r["point"] not in have]
     if not recs:
         raise SystemExit(f"no finished runs under {args.root}")
-    recs.sort(key=lambda r: (int(r["figure"]) if r["figure"].isdigit() else 99, r["re"], r["ca"],
-                             r["eta"], r["nodes_across"], not r["damage"]))
+    recs.sort(key=_sort_key)
     write_table(HERE / "results.csv", recs, COLUMNS)
-    f8 = [r for r in recs if r["figure"] == "8"]
-    if f8:
-        plot_fig8(f8, HERE / "fig8.png")
-        write_table(HERE / "fig8.csv", f8, COLUMNS)
-    f13 = [r for r in recs if r["figure"] in ("8", "13") and r["damage"]
-           and r["nodes_across"] == 40]
-    if len(f13) > 1:
-        plot_vs(f13, "ca", HERE / "fig13.png",
-                f"Fig. 13: against Ca, {f13[0]['nodes_across']} nodes across 2l")
-        write_table(HERE / "fig13.csv", sorted(f13, key=lambda r: (r["re"], r["ca"])), COLUMNS)
-    print(f"wrote {HERE / 'results.csv'} ({len(recs)} runs)")
+    write_figures(recs, HERE)
+    print(f"wrote {HERE / 'results.csv'} ({len(recs)} runs, {found} from run folders, "
+          f"{len(recs) - found} kept from the table)")
 
 
 if __name__ == "__main__":

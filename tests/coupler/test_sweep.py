@@ -147,6 +147,41 @@ def test_bad_keys_are_refused_before_anything_is_written(toy_case, tmp_path):
         plan_sweep(base, {"flow.mobility": [0.1]}, out, restart=True)
 
 
+def test_keys_varied_together_form_one_axis(toy_case, tmp_path):
+    """[sweep.together]: two keys read point by point (2 values) times a third (2 values) are
+    4 points, each with the pair as written; unequal lengths and a key both there and in vary
+    are refused before anything is written."""
+    toy_case(steps=3, coupling={"plots": False})
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text('[sweep]\nbase = "case.toml"\noutputs = ["membrane.d_mean"]\n'
+                     '[sweep.together]\n"membrane.damage_rate" = [0.01, 0.03]\n'
+                     '"flow.mobility" = [0.2, 0.1]\n'
+                     '[sweep.vary]\n"membrane.stiffness" = [0.3, 0.5]\n')
+    out = tmp_path / "sw"
+    assert main(["sweep", str(sweep), "--out", str(out), "--transport", "inprocess",
+                 "--no-plots"]) == 0
+    table = rows(out)
+    assert [r["point"] for r in table] == [
+        "damage_rate=0.01_mobility=0.2_stiffness=0.3", "damage_rate=0.01_mobility=0.2_stiffness=0.5",
+        "damage_rate=0.03_mobility=0.1_stiffness=0.3", "damage_rate=0.03_mobility=0.1_stiffness=0.5"]
+    for r in table:
+        case = load_case(out / r["point"] / "case.toml")
+        rate, mob = case.sections["membrane"]["damage_rate"], case.sections["flow"]["mobility"]
+        assert (rate, mob) in ((0.01, 0.2), (0.03, 0.1))
+        assert float(r["membrane.d_mean"]) == pytest.approx(rate * 3, rel=1e-12)
+    base = tmp_path / "case.toml"
+    with pytest.raises(CaseError, match=r"^flow\.mobility: sweep\.together lists must have one "
+                                        r"length: 1 values, membrane\.damage_rate has 2"):
+        plan_sweep(base, {}, tmp_path / "x", together={"membrane.damage_rate": [0.1, 0.2],
+                                                       "flow.mobility": [0.1]})
+    with pytest.raises(CaseError, match=r"^flow\.mobility: varied both on its own"):
+        plan_sweep(base, {"flow.mobility": [0.1]}, tmp_path / "x",
+                   together={"flow.mobility": [0.2]})
+    assert main(["sweep", str(base), "--together", "flow.mobility=0.1,0.2", "--together",
+                 "membrane.damage_rate=0.1", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()
+
+
 def test_sigterm_stops_the_sweep_and_restart_continues_bitwise(toy_case, tmp_path):
     """SIGTERM while the second point runs: the sweep stops it at a checkpointed step and
     exits 143; --restart skips the first point and continues the second from its checkpoint

@@ -55,7 +55,8 @@ def _write_run(run):
             "membrane.D_xz": 0.01 * step, "membrane.height": 1.0 + 0.001 * step,
             "membrane.d_mean": 0.002 * step, "membrane.d_max": min(1.0, 0.05 * step),
             "membrane.n_full_damage": 3.0 if step >= 20 else 0.0,
-            "membrane.cx": _path(step)[0], "membrane.cz": _path(step)[2],
+            "membrane.cx": _path(step)[0], "membrane.cy": _path(step)[1],
+            "membrane.cz": _path(step)[2],
             "transport.c_inside": 0.001 * step})
     mem.close()
     diag.close()
@@ -79,6 +80,8 @@ def test_time_origin_exit_and_values(tmp_path):
     assert rec["dmax"] == 1.0 and rec["dbar_max"] == pytest.approx(0.08)
     assert rec["lysis_fraction"] == pytest.approx(3.0 / 512)
     assert rec["t_end"] == pytest.approx((40 - 8) / SPT)
+    # along x onto the outlet axis, then along it: no turn about it
+    assert rec["turn_deg"] == pytest.approx(0.0, abs=1e-9)
     # the tables and a figure from the sweep folder
     study.HERE = tmp_path / "out"
     study.HERE.mkdir()
@@ -87,3 +90,47 @@ def test_time_origin_exit_and_values(tmp_path):
     assert rows[0].split(",") == list(study.COLUMNS)
     assert len(rows) == 2 and rows[1].startswith("8,40,0.2,0,10,True,")
     assert (study.HERE / "fig8.png").stat().st_size > 1000
+
+
+def test_rows_of_gone_run_folders_are_kept(tmp_path):
+    """A second pass without the run folder keeps its row, its series and its figure."""
+    study = _study()
+    run = tmp_path / "runs" / "re40_ca" / "p" / "run"
+    run.parent.mkdir(parents=True)
+    _write_run(run)
+    study.HERE = tmp_path / "out"
+    study.HERE.mkdir()
+    study.main([str(tmp_path / "runs")])
+    first = (study.HERE / "results.csv").read_text()
+    (study.HERE / "fig8.png").unlink()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    study.main([str(empty)])
+    assert (study.HERE / "results.csv").read_text() == first
+    assert (study.HERE / "fig8.png").stat().st_size > 1000
+    rec, = study.read_recorded(study.HERE)
+    assert rec["nodes_across"] == 10 and rec["damage"] is True and rec["figure"] == "8"
+    assert rec["series"]["t"][0] == pytest.approx(-0.8)
+    with pytest.raises(SystemExit, match="no finished runs"):
+        study.main([str(empty), "--no-recorded"])
+
+
+def test_turn_about_the_outlet_axis():
+    """One and a half turns on a circle of radius 0.3 l are 540 degrees, either way round; a
+    path through the axis does not count the angle jump at it."""
+    study = _study()
+    phi = np.linspace(0.0, 3.0 * np.pi, 301)
+    assert study.turn_angle(0.3 * np.cos(phi), 0.3 * np.sin(phi)) == pytest.approx(540.0)
+    assert study.turn_angle(0.3 * np.cos(phi), -0.3 * np.sin(phi)) == pytest.approx(540.0)
+    x = np.linspace(-1.0, 1.0, 41)
+    assert study.turn_angle(x, np.zeros_like(x)) == 0.0
+    cum = study.turn_series(0.3 * np.cos(phi), 0.3 * np.sin(phi))
+    assert cum[150] == pytest.approx(270.0) and np.all(np.diff(cum) > 0)
+
+
+@pytest.mark.parametrize("sweep, re, ca, fig", [("re40_ca", 40.0, 0.2, "8"),
+                                               ("re0.4_ca", 0.4, 0.1, "13"),
+                                               ("re40_eta", 40.0, 0.2, "14"),
+                                               ("re80_eta", 80.0, 0.2, "15")])
+def test_figure_of_sweep(sweep, re, ca, fig):
+    assert _study().figure_of(sweep, {"re": re, "ca": ca}) == fig
