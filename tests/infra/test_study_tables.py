@@ -88,7 +88,7 @@ def test_time_origin_exit_and_values(tmp_path):
     study.main([str(tmp_path)])
     rows = (study.HERE / "results.csv").read_text().splitlines()
     assert rows[0].split(",") == list(study.COLUMNS)
-    assert len(rows) == 2 and rows[1].startswith("8,40,0.2,0,10,True,")
+    assert len(rows) == 2 and rows[1].startswith("8,40,0.2,0,,,10,True,")
     assert (study.HERE / "fig8.png").stat().st_size > 1000
 
 
