@@ -43,7 +43,7 @@ def _write_run(run):
     lattice = {"l": L, "shape": [41, 5, 41], "x_minus_l": CENTRE[0] - L, "steps_per_t": SPT,
                "t0_step": 8.0, "radius": A, "membrane_nodes": len(x0), "triangles": len(tri),
                "nodes_across": 10}
-    groups = {"re": 40.0, "ca": 0.2, "eta": 0.0, "damage": True}
+    groups = {"re": 40.0, "ca": 0.2, "eta": 0.0, "lambda_mu": 5.0, "pe": 20.0, "damage": True}
     (run / "case.resolved.json").write_text(json.dumps({"extra": {"case": {
         "groups": groups, "lattice": lattice}}}))
     mem = RunWriter(run, "membrane")
@@ -88,7 +88,7 @@ def test_time_origin_exit_and_values(tmp_path):
     study.main([str(tmp_path)])
     rows = (study.HERE / "results.csv").read_text().splitlines()
     assert rows[0].split(",") == list(study.COLUMNS)
-    assert len(rows) == 2 and rows[1].startswith("8,40,0.2,0,,,10,True,")
+    assert len(rows) == 2 and rows[1].startswith("8,40,0.2,0,5,20,10,True,")
     assert (study.HERE / "fig8.png").stat().st_size > 1000
 
 
