@@ -455,13 +455,55 @@ def design_map(recs):
     return [pts[k] for k in sorted(pts)]
 
 
+#: the columns of the README's tables: (header, key, format)
+MD_COLUMNS = (("Re", "re", "{:g}"), ("Ca", "ca", "{:g}"), ("eta", "eta", "{:g}"),
+              ("lambda_mu", "lambda_mu", "{:.4g}"), ("Pe", "pe", "{:.4g}"),
+              ("across", "nodes_across", "{:d}"), ("D_XZ max", "dxz_max", "{:.3f}"),
+              ("a3/2a max", "height_max", "{:.3f}"), ("d-bar max", "dbar_max", "{:.3g}"),
+              ("d_max", "dmax", "{:.3g}"), ("at d = 1", "lysis_fraction", "{:.3g}"),
+              ("exit t U/l", "exit_time", "{:.2f}"), ("c-bar at exit", "cbar_exit", "{:.3g}"),
+              ("turn (deg)", "turn_deg", "{:.0f}"), ("wall s", "wall_s", "{:.0f}"))
+
+
+def markdown_table(rows) -> str:
+    """The rows as a Markdown table of ``MD_COLUMNS`` (empty cells: no value, e.g. no exit)."""
+    head = "| " + " | ".join(h for h, _, _ in MD_COLUMNS) + " |"
+    rule = "|" + "|".join("---:" for _ in MD_COLUMNS) + "|"
+    body = ["| " + " | ".join("" if r.get(k) is None else f.format(r[k])
+                              for _, k, f in MD_COLUMNS) + " |" for r in rows]
+    return "\n".join([head, rule, *body])
+
+
+def update_readme(path: Path, tables: dict) -> list:
+    """Replace each ``<!-- study.py: NAME -->`` ... ``<!-- /study.py -->`` block of ``path`` by
+    ``tables[NAME]``; returns the names replaced (a block without a table is left)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    text, done = path.read_text(), []
+    for name, table in tables.items():
+        start, end = f"<!-- study.py: {name} -->", "<!-- /study.py -->"
+        i = text.find(start)
+        if i < 0:
+            continue
+        j = text.find(end, i)
+        if j < 0:
+            raise SystemExit(f"{path}: {start} has no {end}")
+        text = text[:i] + start + "\n" + table + "\n" + text[j:]
+        done.append(name)
+    path.write_text(text)
+    return done
+
+
 def _sort_key(r):
     return (int(r["figure"]) if str(r["figure"]).isdigit() else 99, r["re"], r["ca"], r["eta"],
             r["nodes_across"], not r["damage"])
 
 
 def write_figures(recs, here):
-    """Every figure whose runs are in ``recs`` (PNG, and its numbers as CSV next to it)."""
+    """Every figure whose runs are in ``recs`` (PNG, and its numbers as CSV next to it);
+    returns the README's tables (:func:`update_readme`) by name."""
+    tables = {}
     f8 = [r for r in recs if r["figure"] == "8"]
     if f8:
         plot_fig8(f8, here / "fig8.png")
@@ -479,6 +521,8 @@ def write_figures(recs, here):
     if len({r["eta"] for r in f14}) > 1:
         plot_vs(f14, "eta", here / "fig14.png", "Fig. 14: against eta, Ca = 0.2, 40 nodes across 2l")
         write_table(here / "fig14.csv", sorted(f14, key=lambda r: (r["re"], r["eta"])), COLUMNS)
+    if visc:
+        tables["eta"] = markdown_table(sorted(visc, key=lambda r: (r["re"], r["eta"])))
     for fig, eta in (("16", 10.0), ("17", 40.0)):
         rr = [r for r in visc if r["eta"] == eta]
         if len(rr) > 1:
@@ -495,11 +539,15 @@ def write_figures(recs, here):
                         f"Delivery design map: one cell (lambda_mu, Pe from Re and Ca), 40 nodes "
                         f"across 2l; {len(dm)} runs, {cost / 3600:.1f} h of run time")
         write_table(here / "design_map.csv", dm, COLUMNS)
+        tables["design_map"] = markdown_table(dm) + (
+            f"\n\n{len(dm)} of {np.prod([len(v) for v in MAP_GRID.values()])} points; "
+            f"run time {cost:.0f} s ({cost / 3600:.2f} h) on this machine's 2 cores")
     turn = [r for r in visc if r["eta"] == 10.0]
     if any(r["re"] >= 60 for r in turn):
         plot_turn(turn, here / "fig15_turn.png",
                   "Fig. 15: the mass centre's path, eta = 10, Ca = 0.2, 40 nodes across 2l")
         write_table(here / "fig15_turn.csv", sorted(turn, key=lambda r: r["re"]), COLUMNS)
+    return tables
 
 
 def main(argv=None):
@@ -533,9 +581,10 @@ def main(argv=None):
         raise SystemExit(f"no finished runs under {args.root}")
     recs.sort(key=_sort_key)
     write_table(HERE / "results.csv", recs, COLUMNS)
-    write_figures(recs, HERE)
+    tables = write_figures(recs, HERE)
+    done = update_readme(HERE / "README.md", tables)
     print(f"wrote {HERE / 'results.csv'} ({len(recs)} runs, {found} from run folders, "
-          f"{len(recs) - found} kept from the table)")
+          f"{len(recs) - found} kept from the table); README tables: {', '.join(done) or 'none'}")
 
 
 if __name__ == "__main__":

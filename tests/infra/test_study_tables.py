@@ -134,3 +134,22 @@ def test_turn_about_the_outlet_axis():
                                                ("re80_eta", 80.0, 0.2, "15")])
 def test_figure_of_sweep(sweep, re, ca, fig):
     assert _study().figure_of(sweep, {"re": re, "ca": ca}) == fig
+
+
+def test_readme_tables_are_replaced_between_their_markers(tmp_path):
+    """Only the named block changes; a block without a table and the text around it stay."""
+    study = _study()
+    readme = tmp_path / "README.md"
+    readme.write_text("intro\n<!-- study.py: eta -->\nold\n<!-- /study.py -->\nmiddle\n"
+                      "<!-- study.py: other -->\nkeep\n<!-- /study.py -->\nend\n")
+    rec = {"re": 40.0, "ca": 0.2, "eta": 10.0, "lambda_mu": 5.0, "pe": 20.0,
+           "nodes_across": 40, "dxz_max": 0.35161, "height_max": 1.2561, "dbar_max": 0.016410,
+           "dmax": 0.0591, "lysis_fraction": 0.0, "exit_time": None, "cbar_exit": None,
+           "turn_deg": 1e-11, "wall_s": 552.5}
+    table = study.markdown_table([rec])
+    assert study.update_readme(readme, {"eta": table, "absent": "x"}) == ["eta"]
+    text = readme.read_text()
+    assert text.startswith("intro\n<!-- study.py: eta -->\n| Re | Ca | eta |")
+    assert "| 40 | 0.2 | 10 | 5 | 20 | 40 | 0.352 | 1.256 | 0.0164 | 0.0591 | 0 |  |  | 0 | 552 |" in text
+    assert "old" not in text and "\nmiddle\n<!-- study.py: other -->\nkeep\n" in text
+    assert text.endswith("<!-- /study.py -->\nend\n")

@@ -143,3 +143,25 @@ def test_late_damage_below_40_across_is_refused_where_it_tangled():
         warnings.simplefilter("always")
         expand_case(_late_damage_case(32, 3.8, ca=0.1))
     assert any(str(w.message).startswith("case.t_end:") for w in caught)
+
+
+def test_late_damage_in_the_spiral_regime_below_48_across_is_warned():
+    """Re 80, Ca 0.2, eta 0, damage, 40 across, with the spiral seeded: the mesh tangled at
+    t U/l = 1.40 (cases/paper/study/re80_eta.toml), outside the map (its Re 100 points keep
+    the symmetric flow and ran to 1.5): a warning naming case.t_end; none at t_end 1.3, at
+    eta 10 (ran to 4.5), without damage, or at Re 40."""
+    b = MEASURED_BOUNDS
+    data = tomllib.loads((ROOT / "cases" / "paper" / "re80.toml").read_text())
+    case = dict(data["case"], nodes_across=40, t_end=4.5)
+
+    def late(c):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            expand_case({"case": c})
+        return [str(w.message) for w in caught if "tangled at t U/l = 1.40" in str(w.message)]
+
+    msg, = late(case)
+    assert msg.startswith("case.t_end: 4.5 beyond t U/l = 1.3 with damage at Re = 80"), msg
+    for other in (dict(case, t_end=b["t_end_late"]), dict(case, eta=10.0),
+                  dict(case, damage=False), dict(case, re=40.0, lambda_mu=5.0, pe=20.0)):
+        assert late(other) == []
