@@ -274,12 +274,10 @@ def plot_fig8(recs, path):
     plt.close(fig)
 
 
-def plot_vs(recs, key_x, path, title):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def plot_vs(recs, key_x, path, title, extra=()):
+    """D_XZ max, d-bar max and c-bar at exit against ``key_x`` (Figs. 13, 14), one curve per
+    Re; ``extra`` runs (another resolution) as open squares."""
+    plt = _plt()
     fig, ax = plt.subplots(1, 3, figsize=(12, 3.6))
     for re in sorted({r["re"] for r in recs}):
         rr = sorted((r for r in recs if r["re"] == re and r["damage"]), key=lambda r: r[key_x])
@@ -291,6 +289,11 @@ def plot_vs(recs, key_x, path, title):
             ax[k].plot(x, y, "o-", label=f"Re = {re:g}")
             ax[k].set_xlabel({"ca": "Ca", "eta": r"$\eta$"}[key_x])
             ax[k].set_ylabel(name)
+    for r in extra:
+        for k, key in enumerate(("dxz_max", "dbar_max", "cbar_exit")):
+            if r[key] is not None:
+                ax[k].plot([r[key_x]], [r[key]], "s", mfc="none", color="k",
+                           label=f"Re = {r['re']:g}, {r['nodes_across']} across" if k == 0 else None)
     for a, lab in zip(ax, "abc"):
         a.set_title(f"({lab})", loc="left")
     ax[0].legend(fontsize=8)
@@ -335,13 +338,16 @@ def plot_regimes(recs, eta, path, title):
     plt.close(fig)
 
 
-def plot_fig18(recs, path, title):
-    """Fig. 18: d-bar max against eta, one curve per Re."""
+def plot_fig18(recs, path, title, extra=()):
+    """Fig. 18: d-bar max against eta, one curve per Re; ``extra`` runs as open squares."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(4.6, 3.6))
     for re in sorted({r["re"] for r in recs}):
         rr = sorted((r for r in recs if r["re"] == re), key=lambda r: r["eta"])
         ax.plot([r["eta"] for r in rr], [r["dbar_max"] for r in rr], "o-", label=f"Re = {re:g}")
+    for r in extra:
+        ax.plot([r["eta"]], [r["dbar_max"]], "s", mfc="none", color="k",
+                label=f"Re = {r['re']:g}, {r['nodes_across']} across")
     ax.set_xlabel(r"$\eta$")
     ax.set_ylabel(r"$\bar d_{max}$")
     ax.legend(fontsize=8)
@@ -518,8 +524,11 @@ def write_figures(recs, here):
     visc = [r for r in recs if r["damage"] and r["nodes_across"] == 40 and r["ca"] == 0.2
             and r["figure"] in ("8", "14", "15")]
     f14 = [r for r in visc if r["re"] < 60]
+    fine = [r for r in recs if r["damage"] and r["nodes_across"] > 40 and r["ca"] == 0.2
+            and r["figure"] in ("8", "14", "15")]
     if len({r["eta"] for r in f14}) > 1:
-        plot_vs(f14, "eta", here / "fig14.png", "Fig. 14: against eta, Ca = 0.2, 40 nodes across 2l")
+        plot_vs(f14, "eta", here / "fig14.png", "Fig. 14: against eta, Ca = 0.2, 40 nodes across 2l"
+                " (squares: finer)", extra=[r for r in fine if r["re"] < 60])
         write_table(here / "fig14.csv", sorted(f14, key=lambda r: (r["re"], r["eta"])), COLUMNS)
     if visc:
         tables["eta"] = markdown_table(sorted(visc, key=lambda r: (r["re"], r["eta"])))
@@ -530,7 +539,7 @@ def write_figures(recs, here):
                          f"Fig. {fig}: the three regimes, Ca = 0.2, 40 nodes across 2l")
             write_table(here / f"fig{fig}.csv", sorted(rr, key=lambda r: r["re"]), COLUMNS)
     if len({r["eta"] for r in visc}) > 1:
-        plot_fig18(visc, here / "fig18.png", "Fig. 18: Ca = 0.2, 40 nodes across 2l")
+        plot_fig18(visc, here / "fig18.png", "Fig. 18: Ca = 0.2, 40 nodes across 2l", extra=fine)
         write_table(here / "fig18.csv", sorted(visc, key=lambda r: (r["re"], r["eta"])), COLUMNS)
     dm = design_map(recs)
     if dm:
