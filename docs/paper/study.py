@@ -50,6 +50,8 @@ STUDY_CELLS = {0.4: (0.5, 2.0), 40.0: (5.0, 20.0), 80.0: (7.0, 28.0)}
 #: on the map when its lambda_mu and Pe are within MAP_RTOL of these (the study rounds Re 80's
 #: 7.07 and 28.3 to 7 and 28)
 MAP_RTOL = 0.015
+#: how far past the exit (t U/l) Figs. 16/17 draw c-bar
+C_AFTER_EXIT = 0.25
 #: the map's planned points (the two design_map sweep files and the study's Ca = 0.2 runs)
 MAP_GRID = {"re": (0.4, 4.0, 40.0, 80.0), "ca": (0.05, 0.1, 0.2), "eta": (0.0, 40.0)}
 #: the minimum distance from the outlet axis, in l, at which the centroid's angle about it counts
@@ -189,11 +191,13 @@ def sweep_points(root):
 def figure_of(sweep: str, rec: dict) -> str:
     """The first of the study's figures a run belongs to (the sweep files' naming): the Ca sweeps
     8 (Ca = 0.2) and 13, the eta sweeps 14 at Re 0.4 and 40 and 15 at Re 80 (they also make
-    Figs. 16-18)."""
+    Figs. 16-18), the design map's sweeps ``map``."""
     if sweep.endswith("_ca") or sweep.endswith("_nodamage"):
         return "8" if rec["ca"] == 0.2 else "13"
     if sweep.endswith("_eta"):
         return "15" if rec["re"] >= 60 else "14"
+    if sweep.startswith("design_map"):
+        return "map"
     return sweep
 
 
@@ -312,7 +316,9 @@ def _plt():
 
 
 def plot_regimes(recs, eta, path, title):
-    """Figs. 16/17: a3/2a, d-bar and c-bar against t U/l for each Re at one eta."""
+    """Figs. 16/17: a3/2a, d-bar and c-bar against t U/l for each Re at one eta; c-bar up to
+    ``C_AFTER_EXIT`` past the exit (further on, as the cell nears the outlet plane, it rises
+    steeply: docs/paper/README.md)."""
     plt = _plt()
     fig, ax = plt.subplots(1, 3, figsize=(12, 3.6))
     for r in sorted(recs, key=lambda r: r["re"]):
@@ -321,7 +327,10 @@ def plot_regimes(recs, eta, path, title):
             continue
         m = s["t"] >= -0.2
         for k, key in enumerate(("height", "d_mean", "c_inside")):
-            line, = ax[k].plot(s["t"][m], np.asarray(s[key])[m], "-",
+            mk = m.copy()
+            if key == "c_inside" and r["exit_time"] is not None:
+                mk &= s["t"] <= r["exit_time"] + C_AFTER_EXIT
+            line, = ax[k].plot(s["t"][mk], np.asarray(s[key])[mk], "-",
                                label=f"Re = {r['re']:g}")
             if r["exit_time"] is not None:
                 ax[k].plot([r["exit_time"]], [np.interp(r["exit_time"], s["t"], s[key])], "o",
@@ -350,6 +359,7 @@ def plot_fig18(recs, path, title, extra=()):
                 label=f"Re = {r['re']:g}, {r['nodes_across']} across")
     ax.set_xlabel(r"$\eta$")
     ax.set_ylabel(r"$\bar d_{max}$")
+    ax.set_yscale("log")
     ax.legend(fontsize=8)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
