@@ -462,11 +462,11 @@ def plot_design_map(recs, path, title):
 
 
 def design_map(recs):
-    """The design map's points (:func:`on_map`), one per (Re, Ca, eta) (the latest-listed
-    where two runs share a point), sorted."""
+    """The design map's points (:func:`on_map`, at the eta of ``MAP_GRID``), one per
+    (Re, Ca, eta) (the latest-listed where two runs share a point), sorted."""
     pts = {}
     for r in recs:
-        if on_map(r):
+        if on_map(r) and r["eta"] in MAP_GRID["eta"]:
             pts[(r["eta"], r["re"], r["ca"])] = r
     return [pts[k] for k in sorted(pts)]
 
