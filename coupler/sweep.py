@@ -796,6 +796,17 @@ def load_sweep_file(path) -> dict:
     return out
 
 
+def _cli_values(items, flag: str) -> dict:
+    """``{key: values}`` of repeated ``flag KEY=V1,V2,...`` options (:func:`parse_values`)."""
+    out = {}
+    for item in items or ():
+        key, eq, text = item.partition("=")
+        if not eq or not key.strip():
+            raise CaseError(f"{flag}: {item!r} is not KEY=V1,V2,...")
+        out[key.strip()] = parse_values(text, key.strip())
+    return out
+
+
 def sweep_main(args, echo=print) -> int:
     """``cellflow sweep`` (see the module's description); returns the exit status."""
     data = load_toml(args.case)
@@ -803,18 +814,8 @@ def sweep_main(args, echo=print) -> int:
         spec = load_sweep_file(args.case)
     else:
         spec = {"base": args.case, "vary": {}}
-    vary = dict(spec.get("vary") or {})
-    for item in args.set or ():
-        key, eq, text = item.partition("=")
-        if not eq or not key.strip():
-            raise CaseError(f"--set: {item!r} is not KEY=V1,V2,...")
-        vary[key.strip()] = parse_values(text, key.strip())
-    together = dict(spec.get("together") or {})
-    for item in getattr(args, "together", None) or ():
-        key, eq, text = item.partition("=")
-        if not eq or not key.strip():
-            raise CaseError(f"--together: {item!r} is not KEY=V1,V2,...")
-        together[key.strip()] = parse_values(text, key.strip())
+    vary = {**(spec.get("vary") or {}), **_cli_values(args.set, "--set")}
+    together = {**(spec.get("together") or {}), **_cli_values(args.together, "--together")}
     outputs = args.outputs.split(",") if args.outputs else spec.get("outputs")
     sweep = plan_sweep(spec["base"], vary, args.out,
                        jobs=args.jobs if args.jobs is not None else int(spec.get("jobs", 0)),

@@ -43,7 +43,7 @@ COLUMNS = ("figure", "re", "ca", "eta", "lambda_mu", "pe", "nodes_across", "dama
            "dbar_max", "dmax", "lysis_fraction", "cbar_exit", "exit_time", "turn_deg", "t_end",
            "wall_s", "restarted_from", "point")
 INTS = ("nodes_across", "restarted_from")
-#: lambda_mu and Pe of the study's three cells, for rows tabulated before those columns were
+#: lambda_mu and Pe of the study's three cells, for rows of results.csv without those columns
 STUDY_CELLS = {0.4: (0.5, 2.0), 40.0: (5.0, 20.0), 80.0: (7.0, 28.0)}
 #: the design map's cell (cases/paper/study/design_map_inertial.toml): at fixed a, G_s, mu_in,
 #: D and density, lambda_mu = 5 sqrt((Re/40)(0.2/Ca)) and Pe = 20 sqrt(Re Ca / 8); a run is
@@ -207,8 +207,8 @@ def series_name(point: str) -> str:
 
 
 def read_recorded(here: Path) -> list:
-    """The records already in ``here/results.csv``, with their ``series/`` where written: the
-    runs of earlier sessions whose run folders are gone stay in the tables and the figures."""
+    """The records already in ``here/results.csv``, with their ``series/`` where written: runs
+    whose folders are gone stay in the tables and the figures."""
     path = Path(here) / "results.csv"
     if not path.exists():
         return []
@@ -247,11 +247,7 @@ def write_series(name, rec):
 
 
 def plot_fig8(recs, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _plt()
     fig, ax = plt.subplots(1, 3, figsize=(12, 3.6))
     for r in sorted(recs, key=lambda r: (r["re"], not r["damage"])):
         s = r["series"]
