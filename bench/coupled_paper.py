@@ -97,10 +97,13 @@ class RssSampler(threading.Thread):
         return self.peak
 
 
-def paper_data(nodes_across: int, spinup_steps: int = 0) -> dict:
+def paper_data(nodes_across: int, spinup_steps: int = 0, threads=None) -> dict:
     """The shipped case's tables at ``nodes_across``, outputs, plots and checkpoints off, the
-    background cache off and a spin-up of about ``spinup_steps`` flow-only steps."""
+    background cache off, a spin-up of about ``spinup_steps`` flow-only steps and
+    ``coupling.threads`` from ``threads`` ({role: count}; default the case's plan)."""
     data = load_toml(CASE)
+    if threads:
+        data["coupling"].setdefault("threads", {}).update(threads)
     data["case"]["nodes_across"] = nodes_across
     steps_per_t = expand_case(data)["case"]["lattice"]["steps_per_t"]
     data["case"]["spinup"] = spinup_steps / steps_per_t
@@ -113,10 +116,10 @@ def paper_data(nodes_across: int, spinup_steps: int = 0) -> dict:
     return data
 
 
-def run_once(nodes_across: int, steps: int, spinup_steps: int = 0) -> dict:
+def run_once(nodes_across: int, steps: int, spinup_steps: int = 0, threads=None) -> dict:
     """One MPMD run of ``steps`` coupled steps: the split (:func:`bench.coupled.split`), the
     participants' set-up times and the peak resident set of all of them together."""
-    data = paper_data(nodes_across, spinup_steps)
+    data = paper_data(nodes_across, spinup_steps, threads)
     with tempfile.TemporaryDirectory(prefix="bench-paper-") as tmp:
         # the MPMD participants read the case from its file: write the changed tables to one
         path = Path(tmp) / "case.toml"
@@ -175,20 +178,28 @@ def main(argv=None):
                    help="flow-only steps of the spin-up timing run")
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--quick", action="store_true", help="40 across, one short run")
+    p.add_argument("--threads", action="append", default=[], metavar="ROLE=N",
+                   help="coupling.threads.ROLE = N (repeatable; default: the case's plan)")
     args = p.parse_args(argv)
+    threads = {}
+    for item in args.threads:
+        role, _, count = item.partition("=")
+        if role not in ("flow", "membrane", "transport") or not count.isdigit() or int(count) < 1:
+            p.error(f"--threads {item!r}: want ROLE=N with ROLE flow, membrane or transport, N >= 1")
+        threads[role] = int(count)
     n = 40 if args.quick else args.nodes_across
     steps = args.steps or (16 if args.quick else 60)
     spin = args.spinup_steps or (40 if args.quick else 200)
     repeat = 1 if args.quick else args.repeat
 
-    expanded = expand_case(paper_data(n))
+    expanded = expand_case(paper_data(n, threads=threads))
     lat, flow = expanded["case"]["lattice"], expanded["flow"]
     runs = []
     for _ in range(repeat):
-        runs.append(run_once(n, steps))
+        runs.append(run_once(n, steps, threads=threads))
         print(json.dumps({k: v for k, v in runs[-1].items() if not isinstance(v, dict)}),
               flush=True)
-    spun = run_once(n, steps, spin)
+    spun = run_once(n, steps, spin, threads=threads)
     timed = runs[:]
     runs.append(spun)
     med = sorted(timed, key=lambda r: r["wall_per_step_s"])[repeat // 2]
@@ -237,6 +248,8 @@ def main(argv=None):
     }
     name = "coupled_paper_quick" if args.quick else (
         "coupled_paper" if n == 80 else f"coupled_paper_{n}")
+    if threads:  # another plan than the case's: a file of its own
+        name += "_threads_" + "_".join(f"{r}{c}" for r, c in sorted(threads.items()))
     out = ROOT / "bench" / "results" / f"{name}.json"
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps({k: v for k, v in result.items() if not isinstance(v, (dict, list))}, indent=1))

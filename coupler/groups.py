@@ -83,7 +83,7 @@ MEASURED_BOUNDS = {"weber": 20.0, "weber_nodes": 16, "weber_exponent": 2.982,
                    "tau_min": 0.51, "soft_ca": 0.5, "soft_tau": 2.0, "eta_max": 10.0,
                    "eta_nodes_max": 16, "tau_high": 1.0, "weber_accurate": 8.0,
                    "cell_re_accurate": 2.5, "t_end_coarse": 1.5, "coarse_nodes": 40,
-                   "tau_solute_accurate": 0.505, "spiral_re": 43.0, "late_nodes": 48,
+                   "tau_solute_accurate": 0.505, "spiral_re": 43.0, "late_nodes": 80,
                    "t_end_late": 1.3}
 """The coupled scene's measured bounds (docs/validation/stability_map.md, fitted from
 docs/validation/stability_map.json by docs/validation/stability_map.py): the Re 40 case
@@ -107,9 +107,10 @@ above ``cell_re_accurate`` (the same, near :data:`~flow_lbm.crossslot.MAX_CELL_R
 ``coarse_nodes`` across (the fully damaged cell loses volume or tangles late; refused at
 ``Re Ca >= weber_accurate``, where it tangled at 24 and 32 across), ``t_end`` beyond
 ``t_end_late`` with damage above ``spiral_re`` (the spiral regime, outside the map, whose points
-keep the symmetric flow) below ``late_nodes`` across at ``eta < weber_eta`` (the Re 80 cell of
-cases/paper/study/re80_eta.toml tangled at t U/l = 1.40 at 40 across; at eta = 10 it ran to
-4.5), the solute's
+keep the symmetric flow) below ``late_nodes`` across (the study's resolution) at ``eta <
+weber_eta`` (the Re 80 cell of cases/paper/study/re80_eta.toml tangled at t U/l = 1.40 at 40
+across and its node force passed the coupling's bound at 1.31 at 48 across; at eta = 10 it ran
+to 4.5 at 40 across; nothing measured between 48 and 80 across), the solute's
 relaxation time ``tau_g = 4 D + 1/2`` below ``tau_solute_accurate`` (the transport alone in the
 scene's flow undershoots below zero by more than 1 % of the peak)."""
 CELL_PECLET_MAX = 3.75
@@ -473,9 +474,10 @@ def measured_bounds(g: "CrossSlotGroups", *, tau: float, u: float, G_s: float,
             f"case.t_end: {g.t_end:g} beyond t U/l = {b['t_end_late']:g} with damage at Re = "
             f"{g.re:g} > {b['spiral_re']:g} (the spiral regime once flow.perturbation seeds it) "
             f"and {n} across (< {b['late_nodes']}): outside the measured map; there the damaged "
-            f"cell's mesh tangled at t U/l = 1.40 (Re 80, Ca 0.2, eta 0, 40 across; {page}), "
-            f"where eta = 10 ran to 4.5; eta >= {b['weber_eta']:g}, or more nodes_across (not "
-            "measured)")
+            f"cell's mesh tangled at t U/l = 1.40 (Re 80, Ca 0.2, eta 0, 40 across; {page}) and its "
+            f"node force passed the coupling's bound at 1.31 at 48 across, where eta = 10 ran to "
+            f"4.5 (40 across); eta >= {b['weber_eta']:g}, or nodes_across >= {b['late_nodes']} "
+            "(the study's; not measured)")
     return out
 
 

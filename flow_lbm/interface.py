@@ -100,6 +100,12 @@ class FlowSolverInterface(Protocol):
     def set_force_magic_box(self, box, margin=None) -> None:
         """Mark the nodes of ``box`` (grown by ``margin``, away from walls) for ``force_magic``."""
 
+    def set_field_box(self, box) -> None:
+        """The caller's promise that outside ``box`` (half-open index ranges, None: no promise)
+        the force field is 0 and the relaxation-time field equals the scalar ``tau``, until
+        the next call: a storage may then step the nodes outside with the plain kernel (the
+        same bits); it may also ignore the hint."""
+
     # ------------------------------------------------------------------ fields
     def density(self) -> np.ndarray:
         """rho (nx, ny, nz); 1 at solid nodes; the boundary values at opening faces."""

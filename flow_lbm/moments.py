@@ -6,9 +6,6 @@ storage, which only :mod:`flow_lbm.solver`, :mod:`flow_lbm.sparse` and
   ``u = (sum_i f_i c_i + F/2) / rho`` on an index box, from the dense padded planes or from
   the sparse fluid runs (the same arithmetic in the same order, so both storages give the same
   bits);
-* :func:`collision_velocity_sparse`: the velocity the sparse bulk kernel's collision will use,
-  in the dense fused kernel's arithmetic (:mod:`flow_lbm.kernels._generate`, velocity output),
-  so ``step(velocity_out=...)`` gives the same bits for either storage;
 * :func:`face_kernel`: the velocity the inlet/outlet face nodes report (prescribed or
   extrapolated), from per-parity index tables of where each population lives.
 
@@ -23,7 +20,7 @@ from numba import njit, prange
 
 from .lattice import D3Q19
 
-__all__ = ["velocity_box_dense", "velocity_runs_sparse", "collision_velocity_sparse", "face_kernel",
+__all__ = ["velocity_box_dense", "velocity_runs_sparse", "face_kernel",
            "zero_solid_box", "parity_planes"]
 
 _WANT = [(0, 0, 0), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1),
@@ -98,11 +95,11 @@ def velocity_box_dense(p0, p1, p2, p3, p4, p5, p6, p7, p8, p9, p10, p11, p12, p1
                     out[2, i, j, k] = (jz + 0.5 * (bz + fz[i, j, k])) / rho
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def zero_solid_box(mask, lo0, hi0, lo1, hi1, lo2, hi2, out):
     """``u = 0`` at the solid nodes (``mask`` 0) of the box [lo, hi) (the sparse storage holds
     no populations there)."""
-    for i in range(lo0, hi0):
+    for i in prange(lo0, hi0):
         for j in range(lo1, hi1):
             for k in range(lo2, hi2):
                 if mask[i, j, k] == 0:
@@ -187,84 +184,6 @@ def velocity_runs_sparse(p0, p1, p2, p3, p4, p5, p6, p7, p8, p9, p10, p11, p12, 
             out[0, i, j, k] = (jx + 0.5 * (bx + fx[li])) / rho
             out[1, i, j, k] = (jy + 0.5 * (by + fy[li])) / rho
             out[2, i, j, k] = (jz + 0.5 * (bz + fz[li])) / rho
-
-
-@njit(cache=True, parallel=True)
-def collision_velocity_sparse(p0, p1, p2, p3, p4, p5, p6, p7, p8, p9, p10, p11, p12, p13, p14,
-                              p15, p16, p17, p18, runs, offs, col, fx, fy, fz, Fx, Fy, Fz, usef,
-                              half, one, ux_out, uy_out, uz_out):
-    """The velocity the next collision of the sparse bulk kernel uses, at every fluid node, into
-    flat dense ``ux_out``, ``uy_out``, ``uz_out`` (float64; solid nodes untouched).
-
-    The dense fused kernel's arithmetic (flow_lbm/kernels/_generate.py, velocity output), in the
-    populations' precision: ``rho = sum_i f_i``, ``j = (sum_{c_a = 1} f_i) - (sum_{c_a = -1}
-    f_i)``, ``g = F + f`` (``usef``: force field) or ``F``, ``u = (j + 1/2 g) (1 / rho)``; so the
-    sparse ``step(velocity_out=...)`` writes the bits the dense one does. Populations addressed
-    as in :func:`velocity_runs_sparse`.
-    """
-    nr = runs.shape[0]
-    for r in prange(nr):
-        s0 = runs[r, 0]
-        length = runs[r, 1]
-        l0 = runs[r, 2]
-        o0 = offs[r, col[0]] if col[0] >= 0 else np.uint64(0)
-        o1 = offs[r, col[1]] if col[1] >= 0 else np.uint64(0)
-        o2 = offs[r, col[2]] if col[2] >= 0 else np.uint64(0)
-        o3 = offs[r, col[3]] if col[3] >= 0 else np.uint64(0)
-        o4 = offs[r, col[4]] if col[4] >= 0 else np.uint64(0)
-        o5 = offs[r, col[5]] if col[5] >= 0 else np.uint64(0)
-        o6 = offs[r, col[6]] if col[6] >= 0 else np.uint64(0)
-        o7 = offs[r, col[7]] if col[7] >= 0 else np.uint64(0)
-        o8 = offs[r, col[8]] if col[8] >= 0 else np.uint64(0)
-        o9 = offs[r, col[9]] if col[9] >= 0 else np.uint64(0)
-        o10 = offs[r, col[10]] if col[10] >= 0 else np.uint64(0)
-        o11 = offs[r, col[11]] if col[11] >= 0 else np.uint64(0)
-        o12 = offs[r, col[12]] if col[12] >= 0 else np.uint64(0)
-        o13 = offs[r, col[13]] if col[13] >= 0 else np.uint64(0)
-        o14 = offs[r, col[14]] if col[14] >= 0 else np.uint64(0)
-        o15 = offs[r, col[15]] if col[15] >= 0 else np.uint64(0)
-        o16 = offs[r, col[16]] if col[16] >= 0 else np.uint64(0)
-        o17 = offs[r, col[17]] if col[17] >= 0 else np.uint64(0)
-        o18 = offs[r, col[18]] if col[18] >= 0 else np.uint64(0)
-        for t in range(length):
-            n = s0 + np.uint64(t)
-            li = l0 + np.uint64(t)
-            q0 = p0[n + o0]
-            q1 = p1[n + o1]
-            q2 = p2[n + o2]
-            q3 = p3[n + o3]
-            q4 = p4[n + o4]
-            q5 = p5[n + o5]
-            q6 = p6[n + o6]
-            q7 = p7[n + o7]
-            q8 = p8[n + o8]
-            q9 = p9[n + o9]
-            q10 = p10[n + o10]
-            q11 = p11[n + o11]
-            q12 = p12[n + o12]
-            q13 = p13[n + o13]
-            q14 = p14[n + o14]
-            q15 = p15[n + o15]
-            q16 = p16[n + o16]
-            q17 = p17[n + o17]
-            q18 = p18[n + o18]
-            rho = (q0 + q1 + q2 + q3 + q4 + q5 + q6 + q7 + q8 + q9 + q10 + q11 + q12 + q13 + q14
-                   + q15 + q16 + q17 + q18)
-            jx = (q1 + q7 + q9 + q11 + q13) - (q2 + q8 + q10 + q12 + q14)
-            jy = (q3 + q7 + q10 + q15 + q17) - (q4 + q8 + q9 + q16 + q18)
-            jz = (q5 + q11 + q14 + q15 + q18) - (q6 + q12 + q13 + q16 + q17)
-            if usef:
-                gx = Fx + fx[li]
-                gy = Fy + fy[li]
-                gz = Fz + fz[li]
-            else:
-                gx = Fx
-                gy = Fy
-                gz = Fz
-            ir = one / rho
-            ux_out[li] = (jx + half * gx) * ir
-            uy_out[li] = (jy + half * gy) * ir
-            uz_out[li] = (jz + half * gz) * ir
 
 
 @njit(cache=True)

@@ -625,15 +625,13 @@ class DistributedFlowSolver:
                 ranges = None
         if ranges is None:
             nee = _fill_args(ne, loc, pb) if len(pb.pb) else None
-            if uloc is not None and dense:
+            if uloc is not None:
                 even_u, odd_u = loc._bulk_kernels(key, velocity=True)
-                uargs = args + (uloc[0], uloc[1], uloc[2])
+                uargs = args + loc._velocity_args(uloc)
             for it in range(n):
                 last = uloc is not None and it == n - 1
-                if last and not dense:
-                    loc._collision_velocity(uloc)
                 if loc.time_step % 2 == 0:
-                    if last and dense:
+                    if last:
                         even_u(*uargs)
                     else:
                         even(*args)
@@ -645,7 +643,7 @@ class DistributedFlowSolver:
                     if dense and per[1]:  # z ghosts: inside the even kernel (zfill)
                         ghost_fill(F2, *pshape, 1, *loc._slots[1])
                 else:
-                    if last and dense:
+                    if last:
                         odd_u(*uargs)
                     else:
                         odd(*args)
@@ -810,6 +808,11 @@ class DistributedFlowSolver:
             m = int(self.local._buf.size)
             self._sizes = [m] if self.size == 1 else [int(v) for v in self.comm.allgather(m)]
         return self._sizes
+
+    def set_field_box(self, box):
+        """:meth:`flow_lbm.interface.FlowSolverInterface.set_field_box`: a hint the slabs do not
+        use (each rank's step runs its whole slab through one kernel)."""
+        self._field_box = None if box is None else tuple((int(lo), int(hi)) for lo, hi in box)
 
     def set_force_magic_box(self, box, margin=None):
         """:meth:`FlowSolver.set_force_magic_box` with a global ``box`` (every rank the same):

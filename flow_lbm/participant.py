@@ -601,6 +601,7 @@ class FlowParticipant(Participant):
     def initialize(self, context, inputs):
         self.context = context
         self.solver = s = self._build(context.threads)
+        s.set_field_box(((0, 0),) * 3)  # zero force, no tau field until a membrane comes
         self.fluid = ~s.solid
         self.ib_mask = None if not s.solid.any() else self.fluid
         self.support = Support(self.cfg.kernel, self.periodic, mask=self.ib_mask)
@@ -645,6 +646,7 @@ class FlowParticipant(Participant):
             self._interpolate(self.x)
             if self.cfg.viscosity_ratio != 1.0:
                 self._contrast(self.x)
+            self._declare_field_box()
         if "membrane.velocities" in context.plan.init_outputs(self.role):
             out["membrane.velocities"] = self.un
         if "flow.inside" in context.plan.init_outputs(self.role):
@@ -951,6 +953,7 @@ class FlowParticipant(Participant):
                 self._to_slab(s.force, force, old)
                 self._to_slab(s.force, force, self.force_box)
             self.timings["spread"] += time.perf_counter() - t0
+            self._declare_field_box()
         t0 = time.perf_counter()
         if self.velocity_read:
             # the field comes out of the collision (no pass of its own), straight into the
@@ -993,6 +996,19 @@ class FlowParticipant(Participant):
         if "flow.inside" in self.context.plan.outputs(self.role, "step"):
             out["flow.inside"] = self.inside
         return out
+
+    def _declare_field_box(self):
+        """Tell the solver where the force field and the relaxation-time field can differ from
+        0 and tau (:meth:`flow_lbm.interface.FlowSolverInterface.set_field_box`): the box the
+        forces were spread on and the viscosity contrast's box (outside both, :meth:`_contrast`
+        has reset tau and :meth:`advance` zeroed the force)."""
+        boxes = [b for b in (self.box, self.contrast_box) if b is not None]
+        boxes = [b for b in boxes if all(hi > lo for lo, hi in b)]
+        if not boxes:
+            self.solver.set_field_box(((0, 0),) * 3)
+            return
+        self.solver.set_field_box(tuple((min(b[a][0] for b in boxes), max(b[a][1] for b in boxes))
+                                        for a in range(3)))
 
     def _check_inside(self, step):
         """Refuse a membrane that left the lattice across a bounded face (e.g. through an

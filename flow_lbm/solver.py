@@ -122,6 +122,7 @@ class FlowSolver:
         self._dummy3 = np.zeros((1, 1, 1), dtype=self.dtype)
         self.force = np.zeros((3,) + self.shape, dtype=self.dtype) if force_field else None
         self._tau_field = None
+        self._field_box = None
         if tau_field is not None:
             self.set_tau(tau_field)
 
@@ -201,6 +202,12 @@ class FlowSolver:
         sl = tuple(slice(lo, hi) for lo, hi in new)
         self.magic_region[sl] = self._magic_ok[sl]
         self._magic_box = new
+
+    def set_field_box(self, box):
+        """:meth:`flow_lbm.interface.FlowSolverInterface.set_field_box`: a hint this storage
+        does not use (the dense kernel runs over the whole box in one pass); kept so that every
+        storage takes the same calls."""
+        self._field_box = None if box is None else tuple((int(lo), int(hi)) for lo, hi in box)
 
     # ------------------------------------------------------------------ set-up helpers
     def _set_boundaries(self, inlets, outlets, boundary_links):
@@ -628,6 +635,10 @@ class FlowSolver:
                      self.magic_region)
         return (self.model.kernel_key, fmode, tmode), args
 
+    def _velocity_args(self, out):
+        """The velocity-output arguments of the bulk kernels for ``out`` (3, nx, ny, nz)."""
+        return out[0], out[1], out[2]
+
     def _bulk_kernels(self, key, velocity=False):
         """(even, odd) bulk kernels of this storage for ``key`` of :meth:`_bulk_args`."""
         return (bulk_kernel("even", *key, self._dt, velocity=velocity),
@@ -674,7 +685,7 @@ class FlowSolver:
         key, args = self._bulk_args()
         even, odd = self._bulk_kernels(key)
         if velocity_out is not None:
-            uargs = args + (velocity_out[0], velocity_out[1], velocity_out[2])
+            uargs = args + self._velocity_args(velocity_out)
             even_u, odd_u = self._bulk_kernels(key, velocity=True)
         pshape = self._pshape
         la, pb = self._links, self._planes_bc

@@ -1,9 +1,10 @@
 """Sparse fluid storage: only the fluid nodes are stored and updated (fluid runs with offsets).
 
 :class:`SparseFlowSolver` provides :class:`flow_lbm.interface.FlowSolverInterface` (it is a
-subclass of :class:`flow_lbm.solver.FlowSolver`; the box velocity, the collision's velocity
-for ``step(velocity_out=...)`` and the opening faces are read from the runs by the kernels of
-:mod:`flow_lbm.moments`, in the dense kernels' arithmetic) and the same physics (the
+subclass of :class:`flow_lbm.solver.FlowSolver`; the box velocity and the opening faces are
+read from the runs by the kernels of :mod:`flow_lbm.moments`, in the dense kernels'
+arithmetic, and the collision's velocity for ``step(velocity_out=...)`` comes out of the
+fused bulk kernel as in the dense storage) and the same physics (the
 membrane's second magic parameter, ``force_magic``, included): the collision registry's generated kernels (:mod:`flow_lbm.sparse_kernels`,
 rewritten line for line from the dense generator), Guo forcing, a relaxation time per node,
 Bouzidi wall links and non-equilibrium-extrapolation inlets/outlets (the dense solver's own
@@ -44,7 +45,7 @@ from .boundaries import padded_flat, prepare_links
 from .collision import WALL_MAGIC, equilibrium
 from .kernels import bouzidi_fill, bouzidi_fill_par, nee_fill, nee_fill_par
 from .lattice import D3Q19
-from .moments import collision_velocity_sparse, velocity_runs_sparse, zero_solid_box
+from .moments import velocity_runs_sparse, zero_solid_box
 from .solver import FlowSolver
 from .sparse_kernels import sparse_bulk_kernel
 
@@ -102,6 +103,7 @@ class SparseFlowSolver(FlowSolver):
         self._dummy1 = np.zeros(1, dtype=self.dtype)
         self.force = np.zeros((3,) + self.shape, dtype=self.dtype) if force_field else None
         self._tau_field = None
+        self._field_box = None
         if tau_field is not None:
             self.set_tau(tau_field)
         if self.force_magic is not None:
@@ -252,23 +254,12 @@ class SparseFlowSolver(FlowSolver):
             self.face_velocity(out)
         return out
 
-    def _collision_velocity(self, out):
-        """The velocity the next collision uses into ``out`` (3, nx, ny, nz), as the dense
-        fused kernel writes it (:func:`flow_lbm.moments.collision_velocity_sparse`), 0 at solid
-        nodes."""
-        plane, col = self._parity_cols()
-        s = self._scal
-        b = self.body_force
-        if self.force is not None:
-            f = self.force.reshape(3, -1)
-            fx, fy, fz, usef = f[0], f[1], f[2], True
-        else:
-            fx = fy = fz = self._dummy1
-            usef = False
+    def _velocity_args(self, out):
+        """The velocity-output arguments of the bulk kernels for ``out`` (3, nx, ny, nz): its
+        flat components, after setting its solid nodes (which no kernel visits) to 0."""
+        zero_solid_box(self._mask, 0, self.shape[0], 0, self.shape[1], 0, self.shape[2], out)
         flat = out.reshape(3, -1)
-        collision_velocity_sparse(*(self._rows[q] for q in plane), self.runs, self.offsets, col, fx, fy, fz,
-                                  s(b[0]), s(b[1]), s(b[2]), usef, s(0.5), s(1.0), flat[0], flat[1], flat[2])
-        flat[:, self._solid_lin] = 0.0
+        return flat[0], flat[1], flat[2]
 
     # ------------------------------------------------------------------ state
     def _views(self):
@@ -303,39 +294,87 @@ class SparseFlowSolver(FlowSolver):
         self._F2[:, self.fluid_slots] = feq
 
     # ------------------------------------------------------------------ stepping
-    def _bulk_args(self):
-        if self.force is not None:
+    def _bulk_args(self, plain=False, r0=0, r1=None):
+        """``(key, args)`` of the bulk kernel over the runs ``[r0, r1)`` (default all):
+        the solver's own force and relaxation-time modes, or with ``plain`` the kernel without
+        the force field, the relaxation-time field and the magic region (force ``"none"``, or
+        ``"uniform"`` with a body force; tau ``"scalar"``), for the runs :meth:`set_field_box`
+        leaves outside."""
+        if plain:
+            fmode = "uniform" if np.any(self.body_force != 0) else "none"
+        elif self.force is not None:
             fmode = "field" if self.force_magic is None else "fieldlam"
         elif np.any(self.body_force != 0):
             fmode = "uniform"
         else:
             fmode = "none"
-        tmode = "field" if self._tau_field is not None else "scalar"
+        tmode = "field" if self._tau_field is not None and not plain else "scalar"
         wa, wb = self.model.rates(self.tau, self.magic)
-        if self.force is not None:
+        if self.force is not None and not plain:
             f = self.force.reshape(3, -1)
             fx, fy, fz = f[0], f[1], f[2]
         else:
             fx = fy = fz = self._dummy1
-        tf = self._tau_field.reshape(-1) if self._tau_field is not None else self._dummy1
+        tf = self._tau_field.reshape(-1) if tmode == "field" else self._dummy1
         s = self._scal
-        args = (*self._rows, self.runs, self.offsets, fx, fy, fz, tf, len(self.runs), s(wa), s(wb), s(self.magic),
-                s(self.body_force[0]), s(self.body_force[1]), s(self.body_force[2]))
+        r1 = len(self.runs) if r1 is None else r1
+        args = (*self._rows, self.runs[r0:r1], self.offsets[r0:r1], fx, fy, fz, tf, r1 - r0, s(wa), s(wb),
+                s(self.magic), s(self.body_force[0]), s(self.body_force[1]), s(self.body_force[2]))
         if fmode == "fieldlam":
             args += (s(self.model.rates(self.tau, self.force_magic)[1]), s(self.force_magic),
                      self.magic_region.reshape(-1))
         return (self.model.kernel_key, fmode, tmode), args
 
+    def set_field_box(self, box):
+        """:meth:`flow_lbm.interface.FlowSolverInterface.set_field_box`: the runs outside the
+        box's x range (grown to the magic region's box) are stepped by the plain kernel
+        (:meth:`_bulk_args`). With a zero force, ``tau_field == tau`` and ``magic_region`` 0 the
+        field kernel computes ``F + 0``, ``x - 0`` and ``1/tau`` where the plain one takes
+        ``F``, ``x`` and the rates of the scalar tau: the same bits (tests/flow/test_sparse.py),
+        at the plain kernel's cost (no force, tau or region reads, no divisions by tau)."""
+        self._field_box = None if box is None else tuple((int(lo), int(hi)) for lo, hi in box)
+
+    def _field_runs(self):
+        """``(r0, r1)``: the runs that need the field kernel (all without a field box)."""
+        box = self._field_box
+        if box is None:
+            return 0, len(self.runs)
+        spans = [box[0]]
+        if self.force_magic is not None and self._magic_box is not None:
+            spans.append(self._magic_box[0])
+        spans = [(lo, hi) for lo, hi in spans if hi > lo]
+        if not spans:
+            return 0, 0
+        lo, hi = min(a for a, _ in spans), max(b for _, b in spans)
+        x = self._runpos[:, 0]  # runs are in slot (C) order: x non-decreasing
+        return int(np.searchsorted(x, lo, "left")), int(np.searchsorted(x, hi, "left"))
+
+    def _segments(self):
+        """``[(key, args), ...]``: the bulk-kernel calls of one step, over disjoint run ranges
+        (the AA pattern updates every node from its own slots only, so in any order)."""
+        r0, r1 = self._field_runs()
+        full = self._bulk_args()
+        if r0 == 0 and r1 == len(self.runs):
+            return [full]
+        plain_key = self._bulk_args(plain=True, r0=0, r1=0)[0]
+        if plain_key == full[0]:
+            return [full]
+        segs = [self._bulk_args(plain=True, r0=0, r1=r0)] if r0 > 0 else []
+        if r1 > r0:
+            segs.append(self._bulk_args(r0=r0, r1=r1))
+        if r1 < len(self.runs):
+            segs.append(self._bulk_args(plain=True, r0=r1))
+        return segs
+
     def _bulk_kernels(self, key, velocity=False):
-        """(even, odd) sparse bulk kernels for ``key`` of :meth:`_bulk_args` (no fused velocity
-        output: see :meth:`_collision_velocity`)."""
-        if velocity:
-            raise NotImplementedError("sparse bulk kernels have no velocity output")
-        return sparse_bulk_kernel("even", *key, self._dt), sparse_bulk_kernel("odd", *key, self._dt)
+        """(even, odd) sparse bulk kernels for ``key`` of :meth:`_bulk_args`, with the velocity
+        output (:meth:`_velocity_args`) when ``velocity``."""
+        return (sparse_bulk_kernel("even", *key, self._dt, velocity=velocity),
+                sparse_bulk_kernel("odd", *key, self._dt, velocity=velocity))
 
     def step(self, n=1, velocity_out=None):
-        """Advance ``n`` time steps; ``velocity_out`` as :meth:`FlowSolver.step` (here one
-        velocity pass before the last step, in the fused kernel's arithmetic: the same bits)."""
+        """Advance ``n`` time steps; ``velocity_out`` as :meth:`FlowSolver.step` (written by the
+        last step's fused kernel, the dense kernel's arithmetic: the same bits)."""
         threads = self.threads
         if threads is None and self.n_fluid < self.SMALL:
             threads = 1
@@ -343,18 +382,21 @@ class SparseFlowSolver(FlowSolver):
         if velocity_out is not None:
             velocity_out = self._check_velocity_out(velocity_out)
         with numba_threads(threads):
-            if velocity_out is None or n < 1:
-                self._step(n)
-            else:
-                self._step(n - 1)
-                self._collision_velocity(velocity_out)
-                self._step(1)
+            self._step(n, velocity_out)
 
-    def _step(self, n):
+    def _step(self, n, velocity_out=None):
         if n < 1:
             return
-        key, args = self._bulk_args()
-        even, odd = self._bulk_kernels(key)
+        calls = []
+        uflat = None if velocity_out is None else self._velocity_args(velocity_out)
+        for key, args in self._segments():
+            even, odd = self._bulk_kernels(key)
+            if uflat is not None:
+                even_u, odd_u = self._bulk_kernels(key, velocity=True)
+                uargs = args + uflat
+            else:
+                even_u = odd_u = uargs = None
+            calls.append((even, odd, even_u, odd_u, args, uargs))
         la, pb = self._links, self._planes_bc
         has_links, has_planes = len(la.dirs) > 0, len(pb.pb) > 0
         bz = bouzidi_fill_par if len(la.dirs) > self.PARALLEL_FILL else bouzidi_fill
@@ -362,15 +404,24 @@ class SparseFlowSolver(FlowSolver):
         bza = fill_args(bz, self, la)
         nea = fill_args(ne, self, pb)
         F2 = self._F2
-        for _ in range(n):
+        for it in range(n):
+            last = velocity_out is not None and it == n - 1
             if self.time_step % 2 == 0:
-                even(*args)
+                for even, _, even_u, _, args, uargs in calls:
+                    if last:
+                        even_u(*uargs)
+                    else:
+                        even(*args)
                 if has_planes:
                     ne(F2, True, *nea)
                 if has_links:
                     bz(F2, True, *bza)
             else:
-                odd(*args)
+                for _, odd, _, odd_u, args, uargs in calls:
+                    if last:
+                        odd_u(*uargs)
+                    else:
+                        odd(*args)
                 if has_planes:
                     ne(F2, False, *nea)
                 if has_links:

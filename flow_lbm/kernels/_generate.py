@@ -7,6 +7,24 @@ kernel). :func:`flow_lbm.kernels.bulk_kernel` writes that module into the ignore
 carries the hash of its text and imports it; nothing generated is committed. Each q-plane is a
 separate 3-D argument so LLVM can prove the planes do not alias and vectorises the inner z loop.
 
+Arithmetic: the pair form. With s_a = f_a + f_abar and d_a = f_a - f_abar for the nine pairs
+(a, abar) (the velocities c_a taken once), rho = f_0 + sum_a s_a (a balanced tree of sums, so
+the moments do not serialise the loop body) and j = sum_a c_a d_a. The TRT collision with Guo
+forcing of :mod:`flow_lbm.collision.trt` (BGK: omega- = omega+) is, per pair, with the
+lattice-weight class w of the pair, cu = c_a . u and cg = c_a . g (D3Q19, c_s^2 = 1/3):
+
+    dp = (omega+/2) s_a - A_w - B_w cu^2 - P_w cu cg,      dm = (omega-/2) d_a - C_w cu - M_w cg,
+    f*_a = f_a - dp - dm,      f*_abar = f_abar - dp + dm,
+
+    A_w = omega+ w rho (1 - 3 u^2/2) - (1 - omega+/2) w 3 u.g,   B_w = 9/2 omega+ w rho,
+    C_w = 3 omega- w rho,   P_w = 9 (1 - omega+/2) w,   M_w = 3 (1 - omega-/2) w,
+
+i.e. dp = omega+ (f+_a - feq+_a) - (1 - omega+/2) S+_a and dm = omega- (f-_a - feq-_a) -
+(1 - omega-/2) S-_a with feq+ = w rho (1 + 9/2 cu^2 - 3/2 u^2), feq- = 3 w rho cu, S+ = w (9 cu
+cg - 3 u.g), S- = 3 w cg: the same collision with the constants of each weight class computed
+once per node (about half the operations of the f+/f- form; the result agrees with
+:func:`flow_lbm.kernels.reference` to round-off, tests/flow/test_kernels.py).
+
 The TRT force mode ``"fieldlam"`` (a force field whose nodes relax their odd part with a
 second magic parameter, :class:`flow_lbm.solver.FlowSolver` ``force_magic``) has three more
 arguments (``wc, fmagic, lreg``, see the kernel docstring).
@@ -52,6 +70,15 @@ def _cdot(c, v):
     return "(" + " ".join(terms) + ")" if terms else "0.0"
 
 
+def _tree(terms):
+    """The sum of ``terms`` as a balanced tree of additions: depth log2(n) instead of n - 1,
+    so the moments' latency does not serialise the loop body."""
+    if len(terms) == 1:
+        return terms[0]
+    h = (len(terms) + 1) // 2
+    return f"({_tree(terms[:h])} + {_tree(terms[h:])})"
+
+
 def _kernel(parity, coll, force, tau, dt, uout=False):
     K = lambda x: _lit(x, dt)  # noqa: E731
     name = f"aa_{parity}_{coll}_{force}_{tau}_{dt}" + ("_u" if uout else "")
@@ -67,7 +94,9 @@ def _kernel(parity, coll, force, tau, dt, uout=False):
            + (', with velocity output' if uout else '') + '.\n\n'
            '    Even step: read f_i(x) from slot i at x, collide, write f*_i to slot ibar at x.\n'
            '    Odd step: read f_i(x) from slot ibar at x - c_i, collide, write f*_i to slot i at\n'
-           '    x + c_i (Bailey et al., ICPP 2009). Collision: see flow_lbm.collision.bgk / .trt;\n'
+           '    x + c_i (Bailey et al., ICPP 2009). Collision: flow_lbm.collision.bgk / .trt in the\n'
+           '    pair form of flow_lbm/kernels/_generate.py (per pair a, abar: dp, dm from\n'
+           '    s = f_a + f_abar, d = f_a - f_abar and per-weight constants A, B, C, P, M);\n'
            '    Guo forcing with u = (sum f c + F/2)/rho. Planes are padded by one ghost layer;\n'
            '    interior nodes are 1..n along each axis. mask (unpadded uint8) switches the force\n'
            '    off in solid nodes. zfill (even step only): also fill the periodic z ghosts of\n'
@@ -93,11 +122,14 @@ def _kernel(parity, coll, force, tau, dt, uout=False):
             lines.append(f"{ind}p{q} = f{q}[i, j, k]")
         else:
             lines.append(f"{ind}p{q} = f{OPP[q]}[i - ({cx}), j - ({cy}), k - ({cz})]")
-    lines.append(f"{ind}rho = " + " + ".join(f"p{q}" for q in range(Q)))
+    for (a, b) in PAIRS:
+        lines.append(f"{ind}s{a} = p{a} + p{b}")
+        lines.append(f"{ind}d{a} = p{a} - p{b}")
+    lines.append(f"{ind}rho = " + _tree(["p0"] + [f"s{a}" for a, _ in PAIRS]))
     for a, comp in enumerate("xyz"):
-        plus = [f"p{q}" for q in range(Q) if C[q][a] == 1]
-        minus = [f"p{q}" for q in range(Q) if C[q][a] == -1]
-        lines.append(f"{ind}j{comp} = ({' + '.join(plus)}) - ({' + '.join(minus)})")
+        plus = [f"d{p}" for p, _ in PAIRS if C[p][a] == 1]
+        minus = [f"d{p}" for p, _ in PAIRS if C[p][a] == -1]
+        lines.append(f"{ind}j{comp} = {_tree(plus)}" + (f" - {_tree(minus)}" if minus else ""))
     if force != "none":
         lines.append(f"{ind}m = {K(1.0)} if mask[i - 1, j - 1, k - 1] else {K(0.0)}")
         if force == "uniform":
@@ -133,47 +165,45 @@ def _kernel(parity, coll, force, tau, dt, uout=False):
             lines.append(f"{ind}omm = {K(1.0)} / ({K(0.5)} + mg / (tp - {K(0.5)}))")
         elif coll == "trt":
             lines.append(f"{ind}omm = {K(1.0)} / ({K(0.5)} + magic / (tp - {K(0.5)}))")
+    if coll == "bgk":
+        lines.append(f"{ind}omm = om")
     if force != "none":
         lines.append(f"{ind}ug3 = {K(3.0)} * (ux * gx + uy * gy + uz * gz)")
         lines.append(f"{ind}sp = {K(1.0)} - {K(0.5)} * om")
-        if coll == "trt":
-            lines.append(f"{ind}sm = {K(1.0)} - {K(0.5)} * omm")
-    # rest population
+        lines.append(f"{ind}sm = {K(1.0)} - {K(0.5)} * omm" if coll == "trt" else f"{ind}sm = sp")
+    # the pair form of the collision (module docstring)
+    lines.append(f"{ind}q1 = {K(1.0)} - usq")
+    lines.append(f"{ind}hom = {K(0.5)} * om")
+    lines.append(f"{ind}homm = {K(0.5)} * omm")
     w0 = K(W[0])
-    lines.append(f"{ind}e0 = {w0} * rho * ({K(1.0)} - usq)")
-    post = {}
     if force != "none":
-        lines.append(f"{ind}r0 = p0 - om * (p0 - e0) - sp * {w0} * ug3")
+        lines.append(f"{ind}r0 = p0 - om * (p0 - {w0} * rho * q1) - sp * {w0} * ug3")
     else:
-        lines.append(f"{ind}r0 = p0 - om * (p0 - e0)")
-    post[0] = "r0"
+        lines.append(f"{ind}r0 = p0 - om * (p0 - {w0} * rho * q1)")
+    classes = {}
     for (a, b) in PAIRS:
-        w = K(W[a])
-        cu = _cdot(C[a], ("ux", "uy", "uz"))
-        lines.append(f"{ind}cu = {K(3.0)} * {cu}")
-        lines.append(f"{ind}ep = {w} * rho * ({K(1.0)} + {K(0.5)} * cu * cu - usq)")
-        lines.append(f"{ind}em = {w} * rho * cu")
+        classes.setdefault(W[a], len(classes))
+    for w, c in classes.items():
+        lines.append(f"{ind}wr{c} = {K(w)} * rho")
+        lines.append(f"{ind}A{c} = om * wr{c} * q1")
         if force != "none":
-            cg = _cdot(C[a], ("gx", "gy", "gz"))
-            lines.append(f"{ind}cg = {K(3.0)} * {cg}")
-            lines.append(f"{ind}splus = {w} * (cu * cg - ug3)")
-            lines.append(f"{ind}sminus = {w} * cg")
-        if coll == "bgk":
-            if force != "none":
-                lines.append(f"{ind}r{a} = p{a} - om * (p{a} - ep - em) + sp * (splus + sminus)")
-                lines.append(f"{ind}r{b} = p{b} - om * (p{b} - ep + em) + sp * (splus - sminus)")
-            else:
-                lines.append(f"{ind}r{a} = p{a} - om * (p{a} - ep - em)")
-                lines.append(f"{ind}r{b} = p{b} - om * (p{b} - ep + em)")
+            lines.append(f"{ind}A{c} = A{c} - sp * {K(w)} * ug3")
+            lines.append(f"{ind}P{c} = {K(9.0)} * sp * {K(w)}")
+            lines.append(f"{ind}M{c} = {K(3.0)} * sm * {K(w)}")
+        lines.append(f"{ind}B{c} = {K(4.5)} * om * wr{c}")
+        lines.append(f"{ind}C{c} = {K(3.0)} * omm * wr{c}")
+    for (a, b) in PAIRS:
+        c = classes[W[a]]
+        lines.append(f"{ind}cu = {_cdot(C[a], ('ux', 'uy', 'uz'))}")
+        if force != "none":
+            lines.append(f"{ind}cg = {_cdot(C[a], ('gx', 'gy', 'gz'))}")
+            lines.append(f"{ind}dp = hom * s{a} - A{c} - B{c} * cu * cu - P{c} * cu * cg")
+            lines.append(f"{ind}dm = homm * d{a} - C{c} * cu - M{c} * cg")
         else:
-            lines.append(f"{ind}dp = om * ({K(0.5)} * (p{a} + p{b}) - ep)")
-            lines.append(f"{ind}dm = omm * ({K(0.5)} * (p{a} - p{b}) - em)")
-            if force != "none":
-                lines.append(f"{ind}dp = dp - sp * splus")
-                lines.append(f"{ind}dm = dm - sm * sminus")
-            lines.append(f"{ind}r{a} = p{a} - dp - dm")
-            lines.append(f"{ind}r{b} = p{b} - dp + dm")
-        post[a], post[b] = f"r{a}", f"r{b}"
+            lines.append(f"{ind}dp = hom * s{a} - A{c} - B{c} * cu * cu")
+            lines.append(f"{ind}dm = homm * d{a} - C{c} * cu")
+        lines.append(f"{ind}r{a} = p{a} - dp - dm")
+        lines.append(f"{ind}r{b} = p{b} - dp + dm")
     for q in range(Q):
         cx, cy, cz = C[q]
         if parity == "even":

@@ -10,9 +10,9 @@ from ..kernels._loader import load_kernel
 _LOADED = {}
 
 
-def sparse_bulk_kernel(parity, collision, force, tau, dtype):
+def sparse_bulk_kernel(parity, collision, force, tau, dtype, velocity=False):
     """The kernel for ('even'|'odd', 'bgk'|'trt', 'none'|'uniform'|'field'|'fieldlam',
-    'scalar'|'field', 'f64'|'f32'), generated, written to the build area and imported on the
+    'scalar'|'field', 'f64'|'f32'), with the velocity-output arguments when ``velocity``, generated, written to the build area and imported on the
     first call for the variant, memoised afterwards.
 
     Arguments of the returned kernel, in order::
@@ -30,6 +30,8 @@ def sparse_bulk_kernel(parity, collision, force, tau, dtype):
         wc, fmagic, lreg        'fieldlam' only (TRT): omega- (tau 'scalar') and magic parameter
                                 (tau 'field') of the nodes with lreg != 0; lreg uint8, flat dense
                                 (FlowSolver.magic_region raveled), read at the node's dense index
+        uo0, uo1, uo2           ``velocity`` only: float64 flat dense (nx*ny*nz) velocity of the
+                                collision, written at every fluid node (solid nodes untouched)
 
     Scalars in the variant's dtype (``np.float32(x)`` for 'f32'), as the dense kernel takes them.
 
@@ -43,7 +45,7 @@ def sparse_bulk_kernel(parity, collision, force, tau, dtype):
     KeyError
         For a combination the generator does not know (e.g. BGK with ``'fieldlam'``).
     """
-    key = (parity, collision, force, tau, dtype)
+    key = (parity, collision, force, tau, dtype, bool(velocity))
     kernel = _LOADED.get(key)
     if kernel is None:
         # here, not at the top: `python -m flow_lbm.sparse_kernels._generate` must not find itself imported

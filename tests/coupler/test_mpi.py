@@ -138,12 +138,19 @@ def test_solver_entry_point_form_of_the_mpmd_line(toy_case, tmp_path):
 
 
 def test_waiting_participants_do_not_spin(toy_case, tmp_path):
-    """3 s of flow work: spinning partners would burn about 6 s of CPU meanwhile."""
+    """3 s of flow work on top of the same run without it: spinning partners would burn 6 s more.
+
+    The start-up (interpreters, imports, MPI) costs the same CPU in both runs, so the
+    difference is the waiting alone, whatever the load on the machine.
+    """
     import resource
 
-    case = load_case(toy_case(steps=60, flow={"sleep_s": 0.05}, coupling={"plots": False}))
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    run_case(case, tmp_path / "o", transport="mpi", capture=True, timeout_s=60)
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
-    assert cpu < 3.5, cpu
+    def cpu_of(sleep_s, name):
+        case = load_case(toy_case(steps=60, flow={"sleep_s": sleep_s}, coupling={"plots": False}))
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        run_case(case, tmp_path / name, transport="mpi", capture=True, timeout_s=60)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+
+    idle, busy = cpu_of(0.0, "idle"), cpu_of(0.05, "busy")
+    assert busy - idle < 1.5, (idle, busy)

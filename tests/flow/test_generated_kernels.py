@@ -100,7 +100,7 @@ def test_kernels_come_from_their_generated_module():
 def test_variant_lists():
     dense = _generate.variants()
     assert len(dense) == 2 * 2 * 3 * 2 * 2 * 2 + 2 * 2 * 2 * 2  # + TRT fieldlam
-    assert len(sparse_generate.variants()) == len(dense) // 2  # no velocity output
+    assert sparse_generate.variants() == dense  # velocity output included
     with pytest.raises(KeyError):
         bulk_kernel("even", "bgk", "fieldlam", "scalar", "f64")
     with pytest.raises(KeyError):

@@ -174,3 +174,36 @@ def test_cli_storage_sparse_equals_dense_and_restarts(tmp_path):
     da, db = read_diagnostics(a / "flow.h5"), read_diagnostics(b / "flow.h5")
     for k in da:
         np.testing.assert_allclose(db[k], da[k], rtol=1e-12, atol=1e-15, err_msg=k)
+
+
+def test_field_box_steps_the_outside_with_the_plain_kernel_to_the_same_bits():
+    """``set_field_box``: a cross-slot whose force, tau contrast and membrane Lambda region lie
+    in one box, stepped with the box declared (the runs outside on the plain kernel) and without
+    (the field kernel everywhere): the same populations and velocity output, bit for bit, at
+    both parities; the declared box really splits the runs."""
+    from flow_lbm.crossslot import crossslot
+
+    rng = np.random.default_rng(20261217)
+    cs = crossslot(8, 2.0, 0.02, 0.5)
+    ins = tuple(o.boundary(cs.shape) for o in cs.openings)
+    box = ((10, 14), (2, 6), (9, 13))
+    sl = tuple(slice(lo, hi) for lo, hi in box)
+    tau = np.full(cs.shape, 0.8)
+    tau[sl] = 0.5 + 5 * 0.3
+    force = 1e-5 * rng.standard_normal((3, 4, 4, 4)) * ~cs.solid[sl]
+    runs = []
+    for declared in (None, box):
+        s = SparseFlowSolver(cs.shape, 0.8, collision="trt", solid=cs.solid, boundary_links=cs.links,
+                             periodic=(False, False, False), inlets=ins, force_field=True,
+                             tau_field=tau, force_magic=0.25)
+        s.force[(slice(None),) + sl] = force
+        s.set_force_magic_box(((11, 13), (3, 5), (10, 12)), margin=1)
+        s.set_field_box(declared)
+        u = np.zeros((2, 3) + cs.shape)
+        s.step(5, velocity_out=u[0])
+        s.step(4, velocity_out=u[1])
+        runs.append((s.state_arrays()["populations"], u, s))
+    assert len(runs[0][2]._segments()) == 1 and len(runs[1][2]._segments()) == 3
+    assert np.array_equal(runs[0][0], runs[1][0])
+    assert np.array_equal(runs[0][1], runs[1][1])
+    assert np.abs(runs[0][1]).max() > 1e-3

@@ -145,11 +145,12 @@ def test_late_damage_below_40_across_is_refused_where_it_tangled():
     assert any(str(w.message).startswith("case.t_end:") for w in caught)
 
 
-def test_late_damage_in_the_spiral_regime_below_48_across_is_warned():
-    """Re 80, Ca 0.2, eta 0, damage, 40 across, with the spiral seeded: the mesh tangled at
-    t U/l = 1.40 (cases/paper/study/re80_eta.toml), outside the map (its Re 100 points keep
-    the symmetric flow and ran to 1.5): a warning naming case.t_end; none at t_end 1.3, at
-    eta 10 (ran to 4.5), without damage, or at Re 40."""
+def test_late_damage_in_the_spiral_regime_below_the_study_resolution_is_warned():
+    """Re 80, Ca 0.2, eta 0, damage, with the spiral seeded: the mesh tangled at t U/l = 1.40
+    at 40 across (cases/paper/study/re80_eta.toml) and the node force passed the bound at 1.31
+    at 48 across, outside the map (its Re 100 points keep the symmetric flow and ran to 1.5): a
+    warning naming case.t_end at both; none at t_end 1.3, at eta 10 (ran to 4.5), without
+    damage, at Re 40, or at the study's 80 across."""
     b = MEASURED_BOUNDS
     data = tomllib.loads((ROOT / "cases" / "paper" / "re80.toml").read_text())
     case = dict(data["case"], nodes_across=40, t_end=4.5)
@@ -162,6 +163,8 @@ def test_late_damage_in_the_spiral_regime_below_48_across_is_warned():
 
     msg, = late(case)
     assert msg.startswith("case.t_end: 4.5 beyond t U/l = 1.3 with damage at Re = 80"), msg
+    assert len(late(dict(case, nodes_across=48))) == 1
     for other in (dict(case, t_end=b["t_end_late"]), dict(case, eta=10.0),
+                  dict(case, nodes_across=b["late_nodes"]),
                   dict(case, damage=False), dict(case, re=40.0, lambda_mu=5.0, pe=20.0)):
         assert late(other) == []
