@@ -694,7 +694,7 @@ class FlowSolver:
         ne = nee_fill_par if len(pb.pb) > self.PARALLEL_FILL // 4 else nee_fill
         touch = self._touch
         bz_args = (la.dirs, self._opp, la.px, la.ps, la.pxm, la.pbo, la.pbe, la.ca, la.cb, la.cc)
-        nee_args = (self._c, self._w, self._opp, pb.pb, pb.pf, pb.pff, pb.R, pb.Rff, pb.T, pb.ub, pb.rhob, pb.mode)
+        nee_args = (pb.pb, pb.pf, pb.pff, pb.R, pb.Rff, pb.T, pb.ub, pb.rhob, pb.mode)
         for it in range(n):
             last = velocity_out is not None and it == n - 1
             if self.time_step % 2 == 0:

@@ -4,7 +4,17 @@ All take the population buffer as a 2-D view ``F2[q, p]`` (plane q, padded flat 
 p = (i * nyp + j) * nzp + k) and run serially: they touch O(surface) entries.
 """
 
+import numpy as np
 from numba import njit, prange
+
+from ..lattice import D3Q19
+
+# numba freezes global arrays into the compiled code as constants: the fill's 19-direction
+# loops then unroll with the velocities and weights known (1.4x faster than with them passed
+# as arguments, the same bits)
+_C = np.ascontiguousarray(D3Q19.c, dtype=np.int64)
+_W = np.ascontiguousarray(D3Q19.w, dtype=np.float64)
+_OPP = np.ascontiguousarray(D3Q19.opposite, dtype=np.int64)
 
 
 @njit(cache=True, parallel=True)
@@ -124,9 +134,10 @@ def bouzidi_fill_par(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc)
 
 
 @njit(cache=True, inline="always")
-def _nee_node(F2, odd_next, c, w, opp, pb, pf, pff, R, Rff, T, ub, rhob, mode, n):
+def _nee_node(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode, n):
     """One face node ``n`` of :func:`nee_fill` (shared by the serial and parallel loops)."""
-    Q = c.shape[0]
+    c, w, opp = _C, _W, _OPP
+    Q = 19
     rf = 0.0
     jx = 0.0
     jy = 0.0
@@ -170,7 +181,7 @@ def _nee_node(F2, odd_next, c, w, opp, pb, pf, pff, R, Rff, T, ub, rhob, mode, n
 
 
 @njit(cache=True)
-def nee_fill(F2, odd_next, c, w, opp, pb, pf, pff, R, Rff, T, ub, rhob, mode):
+def nee_fill(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode):
     r"""Non-equilibrium extrapolation (Guo, Zheng & Shi, Chin. Phys. 11, 366, 2002).
 
     Boundary node b with inner neighbour f along the inward normal:
@@ -191,11 +202,11 @@ def nee_fill(F2, odd_next, c, w, opp, pb, pf, pff, R, Rff, T, ub, rhob, mode):
     False: read slot i at R[n, i] (= f + c_i) (and Rff for ff), write slot i at T[n, i] (= b + c_i).
     """
     for n in range(pb.shape[0]):
-        _nee_node(F2, odd_next, c, w, opp, pb, pf, pff, R, Rff, T, ub, rhob, mode, n)
+        _nee_node(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode, n)
 
 
 @njit(cache=True, parallel=True)
-def nee_fill_par(F2, odd_next, c, w, opp, pb, pf, pff, R, Rff, T, ub, rhob, mode):
+def nee_fill_par(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode):
     """Parallel twin of :func:`nee_fill` (every face node writes its own targets)."""
     for n in prange(pb.shape[0]):
-        _nee_node(F2, odd_next, c, w, opp, pb, pf, pff, R, Rff, T, ub, rhob, mode, n)
+        _nee_node(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode, n)
