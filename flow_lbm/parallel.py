@@ -812,7 +812,6 @@ class DistributedFlowSolver:
     def set_field_box(self, box):
         """:meth:`flow_lbm.interface.FlowSolverInterface.set_field_box`: a hint the slabs do not
         use (each rank's step runs its whole slab through one kernel)."""
-        self._field_box = None if box is None else tuple((int(lo), int(hi)) for lo, hi in box)
 
     def set_force_magic_box(self, box, margin=None):
         """:meth:`FlowSolver.set_force_magic_box` with a global ``box`` (every rank the same):

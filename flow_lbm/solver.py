@@ -204,9 +204,9 @@ class FlowSolver:
         self._magic_box = new
 
     def set_field_box(self, box):
-        """:meth:`flow_lbm.interface.FlowSolverInterface.set_field_box`: a hint this storage
-        does not use (the dense kernel runs over the whole box in one pass); kept so that every
-        storage takes the same calls."""
+        """:meth:`flow_lbm.interface.FlowSolverInterface.set_field_box`: record the hint. The
+        dense kernel runs over the whole lattice in one pass and does not use it; the sparse
+        storage steps the runs outside on the plain kernel (``SparseFlowSolver._field_runs``)."""
         self._field_box = None if box is None else tuple((int(lo), int(hi)) for lo, hi in box)
 
     # ------------------------------------------------------------------ set-up helpers

@@ -181,7 +181,6 @@ class SparseFlowSolver(FlowSolver):
         self._runpos = np.ascontiguousarray(np.stack(np.unravel_index(lin[starts], self.shape), 1).astype(np.int64))
         if np.any(self._runpos[:, 2] + lengths > self.shape[2]):  # pragma: no cover - by construction
             raise RuntimeError("sparse storage: a run crosses a z row")
-        self._solid_lin = np.flatnonzero(self.solid.reshape(-1)).astype(np.int64)
         isz = self.dtype.itemsize
         stride = -(-total * isz // 4096) * 4096 // isz + 64 // isz  # see flow_lbm.solver
         raw = np.zeros(_L.q * stride + 64 // isz, dtype=self.dtype)
@@ -294,23 +293,25 @@ class SparseFlowSolver(FlowSolver):
         self._F2[:, self.fluid_slots] = feq
 
     # ------------------------------------------------------------------ stepping
-    def _bulk_args(self, plain=False, r0=0, r1=None):
-        """``(key, args)`` of the bulk kernel over the runs ``[r0, r1)`` (default all):
-        the solver's own force and relaxation-time modes, or with ``plain`` the kernel without
-        the force field, the relaxation-time field and the magic region (force ``"none"``, or
-        ``"uniform"`` with a body force; tau ``"scalar"``), for the runs :meth:`set_field_box`
-        leaves outside."""
-        if plain:
-            fmode = "uniform" if np.any(self.body_force != 0) else "none"
-        elif self.force is not None:
+    def _modes(self, plain=False):
+        """``(force mode, tau mode)`` of the bulk kernel: the solver's own, or with ``plain``
+        those of the kernel without the force field, the relaxation-time field and the magic
+        region (force ``"none"``, or ``"uniform"`` with a body force; tau ``"scalar"``)."""
+        if not plain and self.force is not None:
             fmode = "field" if self.force_magic is None else "fieldlam"
         elif np.any(self.body_force != 0):
             fmode = "uniform"
         else:
             fmode = "none"
         tmode = "field" if self._tau_field is not None and not plain else "scalar"
+        return fmode, tmode
+
+    def _bulk_args(self, plain=False, r0=0, r1=None):
+        """``(key, args)`` of the bulk kernel of :meth:`_modes` over the runs ``[r0, r1)``
+        (default all); ``plain`` for the runs :meth:`set_field_box` leaves outside."""
+        fmode, tmode = self._modes(plain)
         wa, wb = self.model.rates(self.tau, self.magic)
-        if self.force is not None and not plain:
+        if fmode in ("field", "fieldlam"):
             f = self.force.reshape(3, -1)
             fx, fy, fz = f[0], f[1], f[2]
         else:
@@ -325,17 +326,14 @@ class SparseFlowSolver(FlowSolver):
                      self.magic_region.reshape(-1))
         return (self.model.kernel_key, fmode, tmode), args
 
-    def set_field_box(self, box):
-        """:meth:`flow_lbm.interface.FlowSolverInterface.set_field_box`: the runs outside the
-        box's x range (grown to the magic region's box) are stepped by the plain kernel
-        (:meth:`_bulk_args`). With a zero force, ``tau_field == tau`` and ``magic_region`` 0 the
-        field kernel computes ``F + 0``, ``x - 0`` and ``1/tau`` where the plain one takes
-        ``F``, ``x`` and the rates of the scalar tau: the same bits (tests/flow/test_sparse.py),
-        at the plain kernel's cost (no force, tau or region reads, no divisions by tau)."""
-        self._field_box = None if box is None else tuple((int(lo), int(hi)) for lo, hi in box)
-
     def _field_runs(self):
-        """``(r0, r1)``: the runs that need the field kernel (all without a field box)."""
+        """``(r0, r1)``: the runs that need the field kernel, all without a field box
+        (:meth:`set_field_box`); otherwise those whose x lies in the box's x range grown to
+        the magic region's box, the others taking the plain kernel (:meth:`_modes`). With a
+        zero force, ``tau_field == tau`` and ``magic_region`` 0 the field kernel computes
+        ``F + 0``, ``x - 0`` and ``1/tau`` where the plain one takes ``F``, ``x`` and the rates
+        of the scalar tau: the same bits (tests/flow/test_sparse.py), at the plain kernel's
+        cost (no force, tau or region reads, no divisions by tau)."""
         box = self._field_box
         if box is None:
             return 0, len(self.runs)
@@ -353,16 +351,13 @@ class SparseFlowSolver(FlowSolver):
         """``[(key, args), ...]``: the bulk-kernel calls of one step, over disjoint run ranges
         (the AA pattern updates every node from its own slots only, so in any order)."""
         r0, r1 = self._field_runs()
-        full = self._bulk_args()
-        if r0 == 0 and r1 == len(self.runs):
-            return [full]
-        plain_key = self._bulk_args(plain=True, r0=0, r1=0)[0]
-        if plain_key == full[0]:
-            return [full]
+        R = len(self.runs)
+        if (r0, r1) == (0, R) or self._modes(plain=True) == self._modes():
+            return [self._bulk_args()]
         segs = [self._bulk_args(plain=True, r0=0, r1=r0)] if r0 > 0 else []
         if r1 > r0:
             segs.append(self._bulk_args(r0=r0, r1=r1))
-        if r1 < len(self.runs):
+        if r1 < R:
             segs.append(self._bulk_args(plain=True, r0=r1))
         return segs
 

@@ -12,8 +12,9 @@ _LOADED = {}
 
 def sparse_bulk_kernel(parity, collision, force, tau, dtype, velocity=False):
     """The kernel for ('even'|'odd', 'bgk'|'trt', 'none'|'uniform'|'field'|'fieldlam',
-    'scalar'|'field', 'f64'|'f32'), with the velocity-output arguments when ``velocity``, generated, written to the build area and imported on the
-    first call for the variant, memoised afterwards.
+    'scalar'|'field', 'f64'|'f32'), with the velocity-output arguments when ``velocity``,
+    generated, written to the build area and imported on the first call for the variant,
+    memoised afterwards.
 
     Arguments of the returned kernel, in order::
 
