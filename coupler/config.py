@@ -193,6 +193,17 @@ class CoupledCase:
             out[r] = max(1, left // len(free) + (1 if i < left % len(free) else 0))
         return {r: out[r] for r in self.roles}
 
+    def process_threads(self) -> dict:
+        """``{role: numba thread cap}`` of each participant's process (``NUMBA_NUM_THREADS``):
+        :meth:`threads`, but a flow with a spin-up (``flow.spinup_steps > 0``) may start every
+        core of the run, for the flow-only spin-up during which the others wait (``flow.
+        spinup_threads``); its coupled steps keep its count of :meth:`threads`."""
+        out = self.threads()
+        flow = self.sections.get("flow") or {}
+        if "flow" in out and int(flow.get("spinup_steps", 0) or 0) > 0:
+            out["flow"] = max(out["flow"], self.coupling.cores or default_threads())
+        return out
+
     def solver(self, role: str) -> str:
         """Registry name of the participant filling ``role``."""
         return getattr(self.coupling.solvers, role)

@@ -108,21 +108,26 @@ def mpiexec() -> Path:
     return path
 
 
-def participant_env(threads: int) -> dict:
-    """Environment variables that cap one participant process at ``threads`` threads."""
-    return {v: str(threads) for v in THREAD_VARIABLES}
+def participant_env(threads: int, numba_cap: int | None = None) -> dict:
+    """Environment variables that cap one participant process at ``threads`` threads
+    (numba's at ``numba_cap`` when given: the flow's spin-up, :meth:`CoupledCase.
+    process_threads`; the participant sets its own count below it)."""
+    env = {v: str(threads) for v in THREAD_VARIABLES}
+    if numba_cap is not None:
+        env["NUMBA_NUM_THREADS"] = str(max(threads, numba_cap))
+    return env
 
 
 def mpi_command(case: CoupledCase, out_dir, transfer: str | None = None,
                 steps: int | None = None, quiet: bool = False, restart: bool = False) -> list:
     """The MPMD ``mpiexec`` command line of ``case`` (one block per participant present)."""
-    threads = case.threads()
+    threads, caps = case.threads(), case.process_threads()
     cmd = [str(mpiexec())]
     for i, role in enumerate(case.roles):
         if i:
             cmd.append(":")
         cmd += ["-n", "1"]
-        for k, v in participant_env(threads[role]).items():
+        for k, v in participant_env(threads[role], caps[role]).items():
             cmd += ["-env", k, v]
         cmd += [sys.executable, "-m", "mpi4py", "-m", "coupler", "participant", role,
                 case.path, "--out", str(out_dir)]

@@ -58,7 +58,8 @@ class FlowSolverInterface(Protocol):
     time_step : int
         Steps taken; its parity selects the AA layout of the populations.
     threads : int or None
-        numba threads of the bulk kernel.
+        numba threads of the bulk kernel (settable: the coupled participant raises it for its
+        flow-only spin-up).
     storage : str
         ``"dense"`` or ``"sparse"`` (also the layout of :meth:`state_arrays`).
     lattice_updates_per_step : int
@@ -80,11 +81,15 @@ class FlowSolverInterface(Protocol):
     can_level_mass: bool
 
     # ------------------------------------------------------------------ stepping
-    def step(self, n: int = 1, velocity_out: Optional[np.ndarray] = None) -> None:
+    def step(self, n: int = 1, velocity_out: Optional[np.ndarray] = None,
+             zero_solid: bool = True) -> None:
         """Advance ``n`` steps; ``velocity_out`` (float64 (3, nx, ny, nz), C-contiguous)
         receives the Guo velocity the last step's collision used (0 at solid nodes; at the
         opening faces the bulk formula of what the storage holds there, which differs between
-        storages: :meth:`face_velocity` replaces it with the openings' values)."""
+        storages: :meth:`face_velocity` replaces it with the openings' values).
+        ``zero_solid=False`` is the caller's promise that the solid nodes of ``velocity_out``
+        hold 0 already (an array a step has written before, whose solid nodes nobody wrote
+        since): a storage that does not visit them (sparse) then leaves them alone."""
 
     def initialize(self, density=1.0, velocity=None) -> None:
         """Populations at equilibrium ``f^eq(rho, u - F/(2 rho))`` (even step only)."""

@@ -537,10 +537,11 @@ class DistributedFlowSolver:
         self._finish(even, self._post(even))
 
     # ------------------------------------------------------------------ stepping
-    def step(self, n=1, velocity_out=None):
+    def step(self, n=1, velocity_out=None, zero_solid=True):
         """Advance ``n`` time steps (collective); ``velocity_out`` (global, float64 (3, nx, ny,
         nz)) receives on every rank the velocity the last step's collision used, as
-        :meth:`FlowSolver.step` writes it."""
+        :meth:`FlowSolver.step` writes it (all of it, gathered from the slabs' own buffers,
+        so ``zero_solid`` changes nothing here)."""
         loc = self.local
         threads = loc.threads
         if threads is None and int(np.prod(loc.shape)) < loc.SMALL:
@@ -627,7 +628,8 @@ class DistributedFlowSolver:
             nee = _fill_args(ne, loc, pb) if len(pb.pb) else None
             if uloc is not None:
                 even_u, odd_u = loc._bulk_kernels(key, velocity=True)
-                uargs = args + loc._velocity_args(uloc)
+                # uloc is this solver's own buffer, zeros where solid from its allocation on
+                uargs = args + loc._velocity_args(uloc, zero_solid=False)
             for it in range(n):
                 last = uloc is not None and it == n - 1
                 if loc.time_step % 2 == 0:
@@ -685,6 +687,10 @@ class DistributedFlowSolver:
     @property
     def threads(self):
         return self.local.threads
+
+    @threads.setter
+    def threads(self, n):
+        self.local.threads = n
 
     @property
     def force(self):

@@ -89,6 +89,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -107,6 +108,7 @@ from runtime.caseio import build, require
 from runtime.checkpoint import has_checkpoint, load_checkpoint, save_checkpoint
 from runtime.errors import SPEED_BOUND, CaseError, InstabilityError
 from runtime.geometry import inside_flags_box, mesh_box
+from runtime.numba_env import numba_threads
 from runtime.output import RunWriter, resume_run_writer
 from runtime.progress import Progress
 
@@ -215,6 +217,11 @@ class FlowSection:
         this many steps, and at the start and the end; 0: never.
     threads : int, optional
         numba threads of the bulk kernel (default: the coupler's thread count).
+    spinup_threads : int, optional
+        numba threads of the flow-only spin-up, during which the other participants wait
+        (default: every thread this process may start, ``NUMBA_NUM_THREADS``, which the
+        launcher sets to the run's cores for the flow process). The populations are the same
+        bits at any count (each node's update is independent, the mass levelling a numpy sum).
     storage : str
         Population storage (:data:`flow_lbm.interface.STORAGES`): ``"dense"`` (default, the
         whole lattice) or ``"sparse"`` (the fluid nodes only, :mod:`flow_lbm.sparse`; a
@@ -253,6 +260,7 @@ class FlowSection:
     check_every: int = 100
     output_every: int = 0
     threads: Optional[int] = None
+    spinup_threads: Optional[int] = None
     storage: str = "dense"
     precision: str = "float64"
 
@@ -316,6 +324,8 @@ class FlowSection:
         require(self.check_every >= 1, "check_every", "must be >= 1")
         require(self.output_every >= 0, "output_every", "must be >= 0")
         require(self.threads is None or self.threads >= 1, "threads", "must be >= 1")
+        require(self.spinup_threads is None or self.spinup_threads >= 1, "spinup_threads",
+                "must be >= 1")
         require(self.storage in STORAGES, "storage", f"{self.storage!r}: {' or '.join(STORAGES)}")
         require(self.precision in PRECISIONS, "precision",
                 f"{self.precision!r}: {' or '.join(PRECISIONS)}")
@@ -736,14 +746,23 @@ class FlowParticipant(Participant):
 
     def _spin_from_start(self):
         """The spin-up itself: ``spinup_steps`` from rest (with the perturbation), or the
-        coarse spin-up prolonged onto this lattice and ``spinup_coarse`` steps here."""
-        c = self.cfg
-        if c.spinup_coarse and c.spinup_steps:
-            self._spin_coarse()
-            self._spin_steps(c.spinup_coarse)
-        else:
-            self._perturb()
-            self._spin_steps(c.spinup_steps)
+        coarse spin-up prolonged onto this lattice and ``spinup_coarse`` steps here, on
+        ``flow.spinup_threads`` threads (the coupled steps keep the solver's own count)."""
+        c, s = self.cfg, self.solver
+        n = min(c.spinup_threads or numba.config.NUMBA_NUM_THREADS,
+                numba.config.NUMBA_NUM_THREADS)
+        saved = s.threads
+        s.threads = n
+        try:
+            with numba_threads(n):
+                if c.spinup_coarse and c.spinup_steps:
+                    self._spin_coarse()
+                    self._spin_steps(c.spinup_coarse)
+                else:
+                    self._perturb()
+                    self._spin_steps(c.spinup_steps)
+        finally:
+            s.threads = saved
 
     def _spin_coarse(self):
         """``spinup_steps / 2`` steps on the cross-slot with half the nodes across (same U and
@@ -848,11 +867,21 @@ class FlowParticipant(Participant):
     def _step_solver(self, n, velocity_out=None):
         """``n`` solver steps, levelling the mass after each absolute solver step that is
         a multiple of ``check_every`` (when the scene needs it); ``velocity_out`` receives
-        the velocity the last step's collision used (:meth:`FlowSolver.step`)."""
+        the velocity the last step's collision used (:meth:`FlowSolver.step`), its solid
+        nodes set to 0 only the first time this participant gives that buffer (this
+        participant's own arrays and the transport's slots, which only the flow writes, and
+        only at fluid nodes: :meth:`face_velocity`, :meth:`velocity_box` write 0 there too)."""
         s, k = self.solver, self.cfg.check_every
+        zero = True
+        if velocity_out is not None:
+            if getattr(self, "_zeroed", None) is None:
+                self._zeroed = set()
+            key = (velocity_out.__array_interface__["data"][0], velocity_out.shape)
+            zero = key not in self._zeroed
+            self._zeroed.add(key)
         while n > 0:
             m = n if self.mass_target is None else min(n, k - s.time_step % k)
-            s.step(m, velocity_out=velocity_out if m == n else None)
+            s.step(m, velocity_out=velocity_out if m == n else None, zero_solid=zero)
             n -= m
             if self.mass_target is not None and s.time_step % k == 0:
                 s.level_mass(self.mass_target)
@@ -1073,6 +1102,7 @@ class FlowParticipant(Participant):
             self._force[...] = arrays["solver.force"]
         # an array of its own: under MPI self.u may have been a window slot
         self.u = np.array(arrays["u"], dtype=np.float64, order="C")
+        self._zeroed = None  # new arrays: their solid nodes are set to 0 again once
         box = arrays.get("force_box")
         self.force_box = None if box is None else (slice(None),) + tuple(
             slice(int(lo), int(hi)) for lo, hi in box)

@@ -635,8 +635,9 @@ class FlowSolver:
                      self.magic_region)
         return (self.model.kernel_key, fmode, tmode), args
 
-    def _velocity_args(self, out):
-        """The velocity-output arguments of the bulk kernels for ``out`` (3, nx, ny, nz)."""
+    def _velocity_args(self, out, zero_solid=True):
+        """The velocity-output arguments of the bulk kernels for ``out`` (3, nx, ny, nz) (the
+        dense kernels write every node, so ``zero_solid`` changes nothing here)."""
         return out[0], out[1], out[2]
 
     def _bulk_kernels(self, key, velocity=False):
@@ -644,7 +645,7 @@ class FlowSolver:
         return (bulk_kernel("even", *key, self._dt, velocity=velocity),
                 bulk_kernel("odd", *key, self._dt, velocity=velocity))
 
-    def step(self, n=1, velocity_out=None):
+    def step(self, n=1, velocity_out=None, zero_solid=True):
         """Advance ``n`` time steps.
 
         ``velocity_out`` (optional, float64 (3, nx, ny, nz), C-contiguous) receives the
@@ -653,7 +654,8 @@ class FlowSolver:
         step's force, 0 at solid nodes, i.e. what :meth:`velocity` returned just before it
         (at inlet/outlet face nodes the bulk formula instead of the prescribed value). It
         is written by the fused bulk kernel, at the cost of three stores per node instead of
-        a separate pass over the populations.
+        a separate pass over the populations. ``zero_solid``: see
+        :meth:`flow_lbm.interface.FlowSolverInterface.step` (this storage writes every node).
 
         Even step: bulk kernel (local collide, results stored in the opposite slot; fills the
         periodic z ghosts row by row), then the before-odd fills: inlet/outlet faces (NEE),
@@ -669,7 +671,7 @@ class FlowSolver:
         if velocity_out is not None:
             velocity_out = self._check_velocity_out(velocity_out)
         with numba_threads(threads):
-            self._step(int(n), velocity_out)
+            self._step(int(n), velocity_out, zero_solid)
 
     def _check_velocity_out(self, out):
         want = (3,) + tuple(self.shape)
@@ -681,11 +683,11 @@ class FlowSolver:
                              f"{want}, got {got}")
         return out
 
-    def _step(self, n, velocity_out=None):
+    def _step(self, n, velocity_out=None, zero_solid=True):
         key, args = self._bulk_args()
         even, odd = self._bulk_kernels(key)
         if velocity_out is not None:
-            uargs = args + self._velocity_args(velocity_out)
+            uargs = args + self._velocity_args(velocity_out, zero_solid)
             even_u, odd_u = self._bulk_kernels(key, velocity=True)
         pshape = self._pshape
         la, pb = self._links, self._planes_bc

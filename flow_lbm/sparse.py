@@ -253,10 +253,14 @@ class SparseFlowSolver(FlowSolver):
             self.face_velocity(out)
         return out
 
-    def _velocity_args(self, out):
+    def _velocity_args(self, out, zero_solid=True):
         """The velocity-output arguments of the bulk kernels for ``out`` (3, nx, ny, nz): its
-        flat components, after setting its solid nodes (which no kernel visits) to 0."""
-        zero_solid_box(self._mask, 0, self.shape[0], 0, self.shape[1], 0, self.shape[2], out)
+        flat components, after setting its solid nodes (which no kernel visits) to 0 when
+        ``zero_solid`` (a pass over the whole lattice: at 80 across a third of the flow's
+        step on one thread, hence the caller's promise ``zero_solid=False``)."""
+        if zero_solid:
+            zero_solid_box(self._mask, 0, self.shape[0], 0, self.shape[1], 0, self.shape[2],
+                           out)
         flat = out.reshape(3, -1)
         return flat[0], flat[1], flat[2]
 
@@ -367,9 +371,11 @@ class SparseFlowSolver(FlowSolver):
         return (sparse_bulk_kernel("even", *key, self._dt, velocity=velocity),
                 sparse_bulk_kernel("odd", *key, self._dt, velocity=velocity))
 
-    def step(self, n=1, velocity_out=None):
+    def step(self, n=1, velocity_out=None, zero_solid=True):
         """Advance ``n`` time steps; ``velocity_out`` as :meth:`FlowSolver.step` (written by the
-        last step's fused kernel, the dense kernel's arithmetic: the same bits)."""
+        last step's fused kernel, the dense kernel's arithmetic: the same bits); with
+        ``zero_solid=False`` its solid nodes are left as they are
+        (:meth:`flow_lbm.interface.FlowSolverInterface.step`)."""
         threads = self.threads
         if threads is None and self.n_fluid < self.SMALL:
             threads = 1
@@ -377,13 +383,13 @@ class SparseFlowSolver(FlowSolver):
         if velocity_out is not None:
             velocity_out = self._check_velocity_out(velocity_out)
         with numba_threads(threads):
-            self._step(n, velocity_out)
+            self._step(n, velocity_out, zero_solid)
 
-    def _step(self, n, velocity_out=None):
+    def _step(self, n, velocity_out=None, zero_solid=True):
         if n < 1:
             return
         calls = []
-        uflat = None if velocity_out is None else self._velocity_args(velocity_out)
+        uflat = None if velocity_out is None else self._velocity_args(velocity_out, zero_solid)
         for key, args in self._segments():
             even, odd = self._bulk_kernels(key)
             if uflat is not None:

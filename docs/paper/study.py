@@ -421,7 +421,9 @@ def on_map(r) -> bool:
 def plot_design_map(recs, path, title):
     """The design map: c-bar at exit, d-bar max and the lysed fraction (membrane at d = 1) on
     the Re x Ca plane, one row per eta; the value written at each point, an empty circle
-    where a point of ``MAP_GRID`` has no run yet."""
+    where a point of ``MAP_GRID`` has no run yet. Re is drawn as equally spaced categories
+    (its values 0.4, 4, 40, 80 are not evenly spread on any scale, and the labels of 40 and 80
+    would overlap on a log axis)."""
     plt = _plt()
     etas = sorted({r["eta"] for r in recs} | set(MAP_GRID["eta"]))
     res = sorted({r["re"] for r in recs} | set(MAP_GRID["re"]))
@@ -435,18 +437,18 @@ def plot_design_map(recs, path, title):
             have = {(r["re"], r["ca"]): r for r in recs if r["eta"] == eta}
             vals = [have[k][key] for k in have if have[k][key] is not None]
             vmax = max(vals) if vals and max(vals) > 0 else 1.0
-            for re in res:
+            for xi, re in enumerate(res):
                 for ca in cas:
                     r = have.get((re, ca))
                     v = None if r is None else r[key]
                     if v is None:
-                        ax.plot(re, ca, "o", mfc="none", mec="0.6", ms=16)
+                        ax.plot(xi, ca, "o", mfc="none", mec="0.6", ms=16)
                         continue
-                    ax.scatter([re], [ca], c=[v], cmap="viridis", vmin=0.0, vmax=vmax, s=260)
-                    ax.annotate(fmt.format(v), (re, ca), textcoords="offset points",
+                    ax.scatter([xi], [ca], c=[v], cmap="viridis", vmin=0.0, vmax=vmax, s=260)
+                    ax.annotate(fmt.format(v), (xi, ca), textcoords="offset points",
                                 xytext=(0, 11), ha="center", fontsize=7.5)
-            ax.set_xscale("log")
-            ax.set_xlim(min(res) / 2, max(res) * 2)
+            ax.set_xticks(range(len(res)), [f"{re:g}" for re in res])
+            ax.set_xlim(-0.5, len(res) - 0.5)
             ax.set_ylim(0, max(cas) * 1.25)
             ax.set_xlabel("Re")
             ax.set_ylabel("Ca")

@@ -65,6 +65,22 @@ def test_mpmd_command_has_one_block_per_needed_participant(toy_case, tmp_path):
     assert "transport" not in " ".join(cmd)
 
 
+def test_a_flow_with_a_spinup_may_start_every_core_for_it(tmp_path):
+    # the flow-only spin-up runs while the others wait: the flow process's numba cap is the
+    # run's cores, its coupled count (and every other cap) the thread split's
+    def blocks(cores, **flow):
+        case = case_from_dict({"coupling": {"steps": 1, "cores": cores}, "flow": flow,
+                               "membrane": {}, "transport": {}})
+        return case.process_threads(), " ".join(mpi_command(case, tmp_path / "o")).split(" : ")
+
+    caps, cmd = blocks(2, spinup_steps=100)
+    assert caps == {"flow": 2, "membrane": 1, "transport": 1}
+    assert "-env NUMBA_NUM_THREADS 2 -env OMP_NUM_THREADS 1" in cmd[0]
+    assert "-env NUMBA_NUM_THREADS 1" in cmd[1] and "-env NUMBA_NUM_THREADS 1" in cmd[2]
+    assert blocks(2)[0] == {"flow": 1, "membrane": 1, "transport": 1}
+    assert blocks(8, spinup_steps=100)[0] == {"flow": 8, "membrane": 3, "transport": 2}
+
+
 def test_registry_swaps_a_participant(toy_case, tmp_path):
     class FastFlow(ToyFlow):
         pass

@@ -52,3 +52,30 @@ def test_coarse_spinup_reaches_the_flow_from_rest():
 def test_coarse_spinup_refused_where_the_lattice_does_not_halve(kw, match):
     with pytest.raises(CaseError, match=r"^flow\.spinup_coarse: .*" + match):
         FlowParticipant(_section(spinup_coarse=100, **kw))
+
+
+@pytest.mark.parametrize("storage", ["dense", "sparse"])
+def test_spinup_on_more_threads_is_the_same_bits_and_gives_the_threads_back(storage):
+    """flow.spinup_threads: the flow-only spin-up on two numba threads (the launcher's default
+    when the run has two cores) gives the populations of the spin-up on one, bit for bit,
+    from rest and grid-sequenced, and the coupled steps get the solver's own count back."""
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs two numba threads")
+    for coarse in (0, 200):
+        pops = []
+        for n in (1, 2):
+            p = FlowParticipant(_section(spinup_steps=1200, spinup_coarse=coarse,
+                                         storage=storage, spinup_threads=n))
+            p.solver = s = p._build(1)
+            p.mass_target = s.interior_mass() if p._levels_mass(s) else None
+            p._spin_up()
+            assert s.threads == 1
+            pops.append(s.state_arrays()["populations"].copy())
+        np.testing.assert_array_equal(pops[0], pops[1])
+
+
+def test_spinup_threads_must_be_positive():
+    with pytest.raises(CaseError, match=r"^flow\.spinup_threads: must be >= 1"):
+        FlowParticipant(_section(spinup_threads=0))

@@ -207,3 +207,24 @@ def test_field_box_steps_the_outside_with_the_plain_kernel_to_the_same_bits():
     assert np.array_equal(runs[0][0], runs[1][0])
     assert np.array_equal(runs[0][1], runs[1][1])
     assert np.abs(runs[0][1]).max() > 1e-3
+
+
+def test_zero_solid_false_leaves_the_solid_nodes_and_writes_the_same_fluid_velocity():
+    """``step(velocity_out=u, zero_solid=False)``: the caller's promise that the solid nodes of
+    ``u`` hold 0 already, so the sparse storage skips its pass over them; the fluid nodes get
+    the same bits as with the default (which sets the solid nodes to 0), at both parities."""
+    from flow_lbm.crossslot import crossslot
+
+    cs = crossslot(8, 2.0, 0.02, 0.5)
+    ins = tuple(o.boundary(cs.shape) for o in cs.openings)
+    solvers = [SparseFlowSolver(cs.shape, 0.8, solid=cs.solid, boundary_links=cs.links,
+                                periodic=(False, False, False), inlets=ins) for _ in range(2)]
+    marked = np.full((3,) + cs.shape, 7.0)  # not 0: shows which nodes a step wrote
+    fluid = ~cs.solid
+    for n in (3, 2):  # ends on an odd, then on an even step
+        ref, kept = np.full_like(marked, 7.0), marked
+        solvers[0].step(n, velocity_out=ref)
+        solvers[1].step(n, velocity_out=kept, zero_solid=False)
+        assert np.all(ref[:, cs.solid] == 0.0) and np.all(kept[:, cs.solid] == 7.0)
+        assert np.array_equal(ref[:, fluid], kept[:, fluid])
+        assert np.abs(ref[:, fluid]).max() > 1e-3
