@@ -36,7 +36,8 @@ def stream_collide_bgk(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, u
     """Pull-stream and BGK-collide every fluid node (the interior nodes of the fluid runs).
 
     ``g*_i = g_i - (1/tau) (g_i - g_i^eq)`` (reference study eq. 27; Chopard et al.,
-    Comput. Phys. Commun. 180, 2009).
+    Comput. Phys. Commun. 180, 2009). The constants are in the populations' type
+    (:func:`_constants`), so a float32 step does float32 arithmetic.
 
     Parameters
     ----------
@@ -54,6 +55,7 @@ def stream_collide_bgk(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, u
     """
     nx = f0.shape[0] - 2
     ny = f0.shape[1] - 2
+    half, one, eighth, _, _, quarter = _constants(f0, 0.0)
     for i in prange(1, nx + 1):
         for j in range(1, ny + 1):
             r = (i - 1) * ny + j - 1
@@ -71,12 +73,12 @@ def stream_collide_bgk(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, u
                     a5 = f5[i, j, k - 1]
                     a6 = f6[i, j, k + 1]
                     c = a0 + a1 + a2 + a3 + a4 + a5 + a6
-                    om = 1.0 / tau[i - 1, j - 1, k - 1]
-                    e = 0.125 * c
-                    hx = 0.5 * c * ux[i - 1, j - 1, k - 1]
-                    hy = 0.5 * c * uy[i - 1, j - 1, k - 1]
-                    hz = 0.5 * c * uz[i - 1, j - 1, k - 1]
-                    g0[i, j, k] = a0 - om * (a0 - 0.25 * c)
+                    om = one / tau[i - 1, j - 1, k - 1]
+                    e = eighth * c
+                    hx = half * c * ux[i - 1, j - 1, k - 1]
+                    hy = half * c * uy[i - 1, j - 1, k - 1]
+                    hz = half * c * uz[i - 1, j - 1, k - 1]
+                    g0[i, j, k] = a0 - om * (a0 - quarter * c)
                     g1[i, j, k] = a1 - om * (a1 - e - hx)
                     g2[i, j, k] = a2 - om * (a2 - e + hx)
                     g3[i, j, k] = a3 - om * (a3 - e - hy)
@@ -107,28 +109,38 @@ def pull_density(f0, f1, f2, f3, f4, f5, f6, conc):
 
 
 @njit(cache=True, inline="always")
-def _hybrid_moment(a1, a2, a3, a4, a5, a6, c, cprev, t, ux_, uy_, uz_, bl, dx, dy, dz):
+def _hybrid_moment(a1, a2, a3, a4, a5, a6, c, cprev, t, ux_, uy_, uz_, bl, dx, dy, dz, k):
     """Post-collision moments of one node of the hybrid-regularised scheme.
 
     With ``dx, dy, dz`` the centred differences ``c(x + e_a) - c(x - e_a)``: the blended first
     moment ``a = bl (j - c u) + (1 - bl)(-c_s^2 tau grad c - 1/2 d_t(c u))`` and
     ``m = c u / 2 + (1 - 1/tau) a / 2``; returns ``(c/8, m_x, m_y, m_z)`` so that
     ``g*_{+-a} = c/8 +- m_a`` (see :func:`stream_collide_hybrid`). Shared by the two-pass and the
-    fused kernels, which differ only in where ``c(t)`` and the differences come from.
+    fused kernels, which differ only in where ``c(t)`` and the differences come from. ``k`` are
+    the constants ``(1/2, 1, 1/8, c_s^2)`` in the populations' type (:func:`_constants`): a
+    float64 literal would make numba do a float32 kernel's arithmetic in float64.
     """
-    dc = 0.5 * (c - cprev)
-    ct = CS2 * t * 0.5
+    half, one, eighth, cs2 = k
+    dc = half * (c - cprev)
+    ct = cs2 * t * half
     fx = -ct * dx - ux_ * dc
     fy = -ct * dy - uy_ * dc
     fz = -ct * dz - uz_ * dc
     cux = c * ux_
     cuy = c * uy_
     cuz = c * uz_
-    ax = bl * (a1 - a2 - cux) + (1.0 - bl) * fx
-    ay = bl * (a3 - a4 - cuy) + (1.0 - bl) * fy
-    az = bl * (a5 - a6 - cuz) + (1.0 - bl) * fz
-    r = 0.5 * (1.0 - 1.0 / t)
-    return 0.125 * c, 0.5 * cux + r * ax, 0.5 * cuy + r * ay, 0.5 * cuz + r * az
+    ax = bl * (a1 - a2 - cux) + (one - bl) * fx
+    ay = bl * (a3 - a4 - cuy) + (one - bl) * fy
+    az = bl * (a5 - a6 - cuz) + (one - bl) * fz
+    r = half * (one - one / t)
+    return eighth * c, half * cux + r * ax, half * cuy + r * ay, half * cuz + r * az
+
+
+@njit(cache=True)
+def _constants(f, beta):
+    """``(1/2, 1, 1/8, c_s^2, 1 - beta, 1/4)`` in the type of the array ``f``."""
+    T = f.dtype.type
+    return T(0.5), T(1.0), T(0.125), T(CS2), T(1.0 - beta), T(0.25)
 
 
 @njit(parallel=True, cache=True)
@@ -164,6 +176,8 @@ def stream_collide_hybrid(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6
     nx = f0.shape[0] - 2
     ny = f0.shape[1] - 2
     nz = f0.shape[2] - 2
+    half, one, eighth, cs2, omb, quarter = _constants(f0, beta)
+    kc = (half, one, eighth, cs2)
     for i in prange(1, nx + 1):
         for j in range(1, ny + 1):
             for k in range(1, nz + 1):
@@ -178,12 +192,12 @@ def stream_collide_hybrid(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6
                 ux_ = ux[i - 1, j - 1, k - 1]
                 uy_ = uy[i - 1, j - 1, k - 1]
                 uz_ = uz[i - 1, j - 1, k - 1]
-                bl = 1.0 - (1.0 - beta) * fd_mask[i - 1, j - 1, k - 1]
+                bl = kc[1] - omb * fd_mask[i - 1, j - 1, k - 1]
                 e, mx, my, mz = _hybrid_moment(
                     a1, a2, a3, a4, a5, a6, c, conc_prev[i, j, k], t, ux_, uy_, uz_, bl,
                     conc[i + 1, j, k] - conc[i - 1, j, k], conc[i, j + 1, k] - conc[i, j - 1, k],
-                    conc[i, j, k + 1] - conc[i, j, k - 1])
-                g0[i, j, k] = 0.25 * c
+                    conc[i, j, k + 1] - conc[i, j, k - 1], kc)
+                g0[i, j, k] = quarter * c
                 g1[i, j, k] = e + mx
                 g2[i, j, k] = e - mx
                 g3[i, j, k] = e + my
@@ -256,6 +270,8 @@ def stream_collide_hybrid_fused(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, 
     per_x = periodic[0]
     per_y = periodic[1]
     per_z = periodic[2]
+    half, one, eighth, cs2, omb, quarter = _constants(f0, beta)
+    kc = (half, one, eighth, cs2)
     for ch in prange(nch):
         i0 = 1 + ch * size
         i1 = min(nx, i0 + size - 1)
@@ -299,12 +315,12 @@ def stream_collide_hybrid_fused(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, 
                         ux_ = ux[i - 1, j - 1, k - 1]
                         uy_ = uy[i - 1, j - 1, k - 1]
                         uz_ = uz[i - 1, j - 1, k - 1]
-                        bl = 1.0 - (1.0 - beta) * fd_mask[i - 1, j - 1, k - 1]
+                        bl = kc[1] - omb * fd_mask[i - 1, j - 1, k - 1]
                         e, mx, my, mz = _hybrid_moment(
                             a1, a2, a3, a4, a5, a6, c, cprev, t, ux_, uy_, uz_, bl,
                             cp[j, k] - cm[j, k], c0[j + 1, k] - c0[j - 1, k],
-                            c0[j, k + 1] - c0[j, k - 1])
-                        g0[i, j, k] = 0.25 * c
+                            c0[j, k + 1] - c0[j, k - 1], kc)
+                        g0[i, j, k] = quarter * c
                         g1[i, j, k] = e + mx
                         g2[i, j, k] = e - mx
                         g3[i, j, k] = e + my
