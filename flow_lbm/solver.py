@@ -22,6 +22,7 @@ from .geometry import BoundaryLinks
 from .kernels import (bouzidi_fill, bouzidi_fill_par, bulk_kernel, copy_entries, ghost_fill, ghost_fold,
                       nee_fill, nee_fill_par)
 from .lattice import D3Q19
+from .mass import ordered_total, plane_mass_dense
 from .moments import face_kernel, parity_planes, velocity_box_dense
 
 __all__ = ["FlowSolver"]
@@ -516,16 +517,22 @@ class FlowSolver:
 
     def interior_mass(self):
         """sum_i f_i over the fluid nodes that are not inlet/outlet face nodes: the mass the
-        lattice update conserves (face nodes hold only what they send inwards)."""
-        views = self._views()
-        m = self._report_mask
-        return float(sum(v[m].sum(dtype=np.float64) for v in views))
+        lattice update conserves (face nodes hold only what they send inwards), summed in the
+        order of :mod:`flow_lbm.mass` (the same bits in every storage and at any thread
+        count)."""
+        return ordered_total(self._plane_mass())
+
+    def _plane_mass(self):
+        """``P[q, i]`` of :mod:`flow_lbm.mass` for this storage."""
+        P = np.zeros((_L.q, self.shape[0]))
+        plane_mass_dense(tuple(self._views()), self._report_mask, P)
+        return P
 
     @property
     def can_level_mass(self):
         """Whether :meth:`level_mass` works for this population layout (dense, or the
         fluid-node list of :class:`flow_lbm.sparse.SparseFlowSolver`)."""
-        return type(self)._views is _DENSE_VIEWS or hasattr(self, "fluid_slots")
+        return type(self)._views is _DENSE_VIEWS or hasattr(self, "_shift_runs")
 
     def _shift_density(self, delta):
         """f_i += delta w_i at every interior fluid node (:meth:`level_mass`), in either AA
@@ -535,16 +542,9 @@ class FlowSolver:
             for q, v in enumerate(self._views()):
                 v[m] += self.dtype.type(delta * _L.w[q])
             return
-        if not hasattr(self, "fluid_slots"):
+        if not hasattr(self, "_shift_runs"):
             raise NotImplementedError(f"{type(self).__name__}: no density shift for this layout")
-        sel = m.reshape(-1)[self.lin]  # sparse: fluid nodes in storage order
-        for q in range(_L.q):
-            if self.time_step % 2 == 0:
-                slots, slot_q = self.fluid_slots, q
-            else:
-                slot_q = _L.opposite[q]
-                slots = self.neighbour_slots(slot_q)
-            self._F2[slot_q, slots[sel]] += self.dtype.type(delta * _L.w[q])
+        self._shift_runs(np.array([delta * w for w in _L.w], dtype=self.dtype))
 
     def interior_nodes(self):
         """Number of fluid nodes that are not inlet/outlet face nodes."""

@@ -45,6 +45,7 @@ from .boundaries import padded_flat, prepare_links
 from .collision import WALL_MAGIC, equilibrium
 from .kernels import bouzidi_fill, bouzidi_fill_par, nee_fill, nee_fill_par
 from .lattice import D3Q19
+from .mass import plane_mass_sparse, plane_run_ptr, shift_sparse
 from .moments import velocity_runs_sparse, zero_solid_box
 from .solver import FlowSolver
 from .sparse_kernels import sparse_bulk_kernel
@@ -263,6 +264,28 @@ class SparseFlowSolver(FlowSolver):
                            out)
         flat = out.reshape(3, -1)
         return flat[0], flat[1], flat[2]
+
+    # ------------------------------------------------------------------ mass levelling
+    def _mass_args(self):
+        """The run tables of :func:`flow_lbm.mass.plane_mass_sparse` (built once)."""
+        if getattr(self, "_mass_tables", None) is None:
+            self._mass_tables = (self.runs.view(np.int64), self.offsets.view(np.int64),
+                                 plane_run_ptr(self._runpos, self.shape[0]),
+                                 np.ascontiguousarray(self._report_mask.reshape(-1)),
+                                 np.ascontiguousarray(_L.opposite, dtype=np.int64))
+        runs, offs, ptr, mask, opp = self._mass_tables
+        return runs, offs, ptr, mask, bool(self.time_step % 2), opp
+
+    def _plane_mass(self):
+        """``P[q, i]`` of :mod:`flow_lbm.mass` from the runs (the dense order, so the same
+        bits as the dense storage), without dense copies of the populations."""
+        P = np.zeros((_L.q, self.shape[0]))
+        plane_mass_sparse(self._F2, *self._mass_args(), P)
+        return P
+
+    def _shift_runs(self, add):
+        """``f_q += add[q]`` at the interior fluid nodes (:meth:`FlowSolver._shift_density`)."""
+        shift_sparse(self._F2, *self._mass_args(), add)
 
     # ------------------------------------------------------------------ state
     def _views(self):
