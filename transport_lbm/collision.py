@@ -37,7 +37,7 @@ def stream_collide_bgk(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, u
 
     ``g*_i = g_i - (1/tau) (g_i - g_i^eq)`` (reference study eq. 27; Chopard et al.,
     Comput. Phys. Commun. 180, 2009). The constants are in the populations' type
-    (:func:`_constants`), so a float32 step does float32 arithmetic.
+    (:func:`_constants`), so a float32 step's source asks for float32 arithmetic.
 
     Parameters
     ----------
@@ -118,7 +118,8 @@ def _hybrid_moment(a1, a2, a3, a4, a5, a6, c, cprev, t, ux_, uy_, uz_, bl, dx, d
     ``g*_{+-a} = c/8 +- m_a`` (see :func:`stream_collide_hybrid`). Shared by the two-pass and the
     fused kernels, which differ only in where ``c(t)`` and the differences come from. ``k`` are
     the constants ``(1/2, 1, 1/8, c_s^2)`` in the populations' type (:func:`_constants`): a
-    float64 literal would make numba do a float32 kernel's arithmetic in float64.
+    float64 literal types a float32 kernel's arithmetic as float64 in numba (which LLVM narrows
+    back for these power-of-two constants: the same speed, docs/validation/transport_speed.md).
     """
     half, one, eighth, cs2 = k
     dc = half * (c - cprev)
