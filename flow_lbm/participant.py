@@ -221,7 +221,8 @@ class FlowSection:
         numba threads of the flow-only spin-up, during which the other participants wait
         (default: every thread this process may start, ``NUMBA_NUM_THREADS``, which the
         launcher sets to the run's cores for the flow process). The populations are the same
-        bits at any count (each node's update is independent, the mass levelling a numpy sum).
+        bits at any count (each node's update is independent, the mass levelling sums in one
+        fixed order, :mod:`flow_lbm.mass`).
     storage : str
         Population storage (:data:`flow_lbm.interface.STORAGES`): ``"dense"`` (default, the
         whole lattice) or ``"sparse"`` (the fluid nodes only, :mod:`flow_lbm.sparse`; a
