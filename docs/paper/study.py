@@ -558,7 +558,8 @@ def write_figures(recs, here):
         write_table(here / "design_map.csv", dm, COLUMNS)
         tables["design_map"] = markdown_table(dm) + (
             f"\n\n{len(dm)} of {np.prod([len(v) for v in MAP_GRID.values()])} points; "
-            f"run time {cost:.0f} s ({cost / 3600:.2f} h) on this machine's 2 cores")
+            f"run time {cost:.0f} s ({cost / 3600:.2f} h) summed over the runs' wall_s, "
+            "each on the 2-core machine it ran on")
     turn = [r for r in visc if r["eta"] == 10.0]
     if any(r["re"] >= 60 for r in turn):
         plot_turn(turn, here / "fig15_turn.png",
