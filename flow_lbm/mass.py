@@ -22,8 +22,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["plane_mass_dense", "plane_mass_sparse", "ordered_total", "shift_sparse",
-           "plane_run_ptr"]
+__all__ = ["plane_mass_dense", "plane_mass_table", "plane_mass_sparse", "ordered_total",
+           "shift_sparse", "plane_run_ptr"]
 
 
 @njit(cache=True, parallel=True)
@@ -41,6 +41,14 @@ def plane_mass_dense(views, mask, out):
                     if mask[i, j, k]:
                         s += np.float64(v[i, j, k])
             out[q, i] = s
+
+
+def plane_mass_table(views, mask):
+    """``P[q, i]`` (19, nx) of :func:`plane_mass_dense` for the arrays ``views``, e.g. a dense
+    storage's views or the gathered populations of the slabs."""
+    P = np.zeros((len(views), mask.shape[0]))
+    plane_mass_dense(tuple(views), mask, P)
+    return P
 
 
 def plane_mass_sparse(F2, runs, offs, plane_ptr, mask_flat, odd, opp, out):

@@ -77,7 +77,7 @@ from .geometry import BoundaryLinks
 from .interface import STORAGES
 from .kernels import bouzidi_fill, bouzidi_fill_par, ghost_fill, ghost_fold, nee_fill, nee_fill_par
 from .lattice import D3Q19
-from .mass import ordered_total, plane_mass_dense
+from .mass import ordered_total, plane_mass_table
 from .solver import FlowSolver, boundary_setup
 from .sparse import SparseFlowSolver
 from .sparse import fill_args as _fill_args
@@ -707,10 +707,7 @@ class DistributedFlowSolver:
     def interior_mass(self):
         """sum_i f_i over the interior fluid nodes of the whole lattice (collective; summed
         in the one-rank order, so :meth:`level_mass` shifts by the one-rank ``delta``)."""
-        views = self.populations()
-        P = np.zeros((_L.q, self.shape[0]))
-        plane_mass_dense(tuple(views), self._report_mask, P)
-        return ordered_total(P)
+        return ordered_total(plane_mass_table(self.populations(), self._report_mask))
 
     def interior_nodes(self):
         """Number of fluid nodes that are not inlet/outlet face nodes (whole lattice)."""

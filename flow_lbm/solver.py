@@ -22,7 +22,7 @@ from .geometry import BoundaryLinks
 from .kernels import (bouzidi_fill, bouzidi_fill_par, bulk_kernel, copy_entries, ghost_fill, ghost_fold,
                       nee_fill, nee_fill_par)
 from .lattice import D3Q19
-from .mass import ordered_total, plane_mass_dense
+from .mass import ordered_total, plane_mass_table
 from .moments import face_kernel, parity_planes, velocity_box_dense
 
 __all__ = ["FlowSolver"]
@@ -524,9 +524,7 @@ class FlowSolver:
 
     def _plane_mass(self):
         """``P[q, i]`` of :mod:`flow_lbm.mass` for this storage."""
-        P = np.zeros((_L.q, self.shape[0]))
-        plane_mass_dense(tuple(self._views()), self._report_mask, P)
-        return P
+        return plane_mass_table(self._views(), self._report_mask)
 
     @property
     def can_level_mass(self):

@@ -193,7 +193,7 @@ def stream_collide_hybrid(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6
                 ux_ = ux[i - 1, j - 1, k - 1]
                 uy_ = uy[i - 1, j - 1, k - 1]
                 uz_ = uz[i - 1, j - 1, k - 1]
-                bl = kc[1] - omb * fd_mask[i - 1, j - 1, k - 1]
+                bl = one - omb * fd_mask[i - 1, j - 1, k - 1]
                 e, mx, my, mz = _hybrid_moment(
                     a1, a2, a3, a4, a5, a6, c, conc_prev[i, j, k], t, ux_, uy_, uz_, bl,
                     conc[i + 1, j, k] - conc[i - 1, j, k], conc[i, j + 1, k] - conc[i, j - 1, k],
@@ -316,7 +316,7 @@ def stream_collide_hybrid_fused(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, 
                         ux_ = ux[i - 1, j - 1, k - 1]
                         uy_ = uy[i - 1, j - 1, k - 1]
                         uz_ = uz[i - 1, j - 1, k - 1]
-                        bl = kc[1] - omb * fd_mask[i - 1, j - 1, k - 1]
+                        bl = one - omb * fd_mask[i - 1, j - 1, k - 1]
                         e, mx, my, mz = _hybrid_moment(
                             a1, a2, a3, a4, a5, a6, c, cprev, t, ux_, uy_, uz_, bl,
                             cp[j, k] - cm[j, k], c0[j + 1, k] - c0[j - 1, k],
