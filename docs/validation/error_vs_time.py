@@ -31,6 +31,12 @@ convergence with resolution is the least-squares slope of ``log e`` against ``lo
 ``observed_order_all`` keeps the fit over all of them). For each output, the cheapest run (by wall time) within 1 %, 5 % and
 10 % of the reference is the preset (by ``cost_s``); the reference itself is the fallback.
 
+Run folders need not outlive the table: ``--ref-recorded POINT`` takes the reference from the
+study's recorded tables (``docs/paper/results.csv`` and its ``series/POINT.csv``, the series
+thinned to at most about 400 samples by ``docs/paper/study.py``) instead of a run folder, and
+``--keep-recorded`` keeps the rows of the existing ``--out-json`` whose labels are not given
+again (their errors were computed against the same reference, which is checked).
+
 Writes ``docs/validation/error_vs_time.{csv,png}`` and ``bench/results/error_vs_time.json``.
 """
 
@@ -115,6 +121,36 @@ def _failed_step(message: str) -> int | None:
 
     m = re.search(r"at step (\d+)", message)
     return int(m.group(1)) if m else None
+
+
+def recorded_reference(point: str, here: Path = ROOT / "docs" / "paper") -> dict:
+    """The record of ``point`` in ``here/results.csv`` with its series (``--ref-recorded``)."""
+    from study import read_recorded
+
+    recs = [r for r in read_recorded(here) if r.get("point") == point]
+    if not recs:
+        raise SystemExit(f"--ref-recorded {point!r}: no such point in {here / 'results.csv'}")
+    rec = recs[0]
+    if "series" not in rec:
+        raise SystemExit(f"--ref-recorded {point!r}: no series {here / 'series' / point}.csv")
+    return rec
+
+
+def kept_rows(path: Path, ref: dict, labels) -> list:
+    """The rows of the earlier result ``path`` whose labels are not in ``labels``, after checking
+    that they were computed against ``ref`` (``--keep-recorded``)."""
+    if not Path(path).exists():
+        raise SystemExit(f"--keep-recorded: {path} does not exist")
+    old = json.loads(Path(path).read_text())
+    rows = old["runs"]
+    base = next((r for r in rows if r["reference"]), None)
+    for k in ("dbar_max", "dmax", "cbar_exit", "exit_time", "dxz_max"):
+        if base is None or not np.isclose(base[f"{k}_value"], ref[k], rtol=1e-5):
+            raise SystemExit(f"--keep-recorded: the rows of {path} were computed against another "
+                             f"reference ({k}: {None if base is None else base[f'{k}_value']} "
+                             f"against {ref[k]})")
+    machine = old.get("cpu_model")
+    return [{"cpu_model": machine, **r} for r in rows if r["label"] not in labels]
 
 
 def errors(rec, ref) -> dict:
@@ -205,7 +241,14 @@ def plot(rows, path):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--ref", required=True, help="the reference run folder")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--ref", help="the reference run folder")
+    which.add_argument("--ref-recorded", metavar="POINT",
+                       help="the reference from docs/paper/results.csv and series/POINT.csv "
+                            "(e.g. re40_n80) when its run folder is gone; needs --keep-recorded "
+                            "for its cost")
+    p.add_argument("--keep-recorded", action="store_true",
+                   help="keep the rows of --out-json whose labels are not given again")
     p.add_argument("--ref-cost-from", metavar="DIR",
                    help="an earlier segment of the reference run (the same case, shorter) whose "
                         "spin-up and per-step time stand for the reference's: a restarted "
@@ -218,14 +261,26 @@ def main(argv=None):
     p.add_argument("--spinup-from", action="append", default=[], metavar="DIR",
                    help="a run folder (not in the table) that saved a spun-up flow cache other "
                         "runs started from: its spin-up time is charged to them (repeatable)")
-    p.add_argument("runs", nargs="+", metavar="GROUP:VALUE=DIR")
+    p.add_argument("runs", nargs="*", metavar="GROUP:VALUE=DIR")
     p.add_argument("--out-json", default=str(ROOT / "bench" / "results" / "error_vs_time.json"))
     p.add_argument("--out-csv", default=str(HERE / "error_vs_time.csv"))
     p.add_argument("--out-png", default=str(HERE / "error_vs_time.png"))
     args = p.parse_args(argv)
+    from bench._stream import cpu_model
 
-    ref_dir = run_folder(args.ref)
-    ref = read_run(ref_dir)
+    if args.ref_recorded and not args.keep_recorded:
+        p.error("--ref-recorded needs --keep-recorded (the reference's cost is a kept row)")
+    if not args.runs and not args.keep_recorded:
+        p.error("no runs given")
+    for item in args.runs:
+        label, sep, path = item.partition("=")
+        if not sep or not label.partition(":")[2]:
+            p.error(f"{item!r}: expected GROUP:VALUE=DIR")
+    if args.ref_recorded:
+        ref_dir, ref = None, recorded_reference(args.ref_recorded)
+    else:
+        ref_dir = run_folder(args.ref)
+        ref = read_run(ref_dir)
     folders = {item: run_folder(item.partition("=")[2]) for item in args.runs}
     spinups: dict = {}
     for run in [*folders.values(), *(run_folder(d) for d in args.spinup_from)]:
@@ -233,28 +288,32 @@ def main(argv=None):
         timings = json.loads((run / "summary.json").read_text()).get("timings_s")
         if saved and timings:  # a failed run's summary has no timings
             spinups[saved] = timings["flow"]["initialize"]
-    ref_cost = cost(ref_dir, spinups)
-    if args.ref_cost_from:
-        seg = cost(run_folder(args.ref_cost_from), {})
-        ref_cost.update(spinup_s=seg["spinup_s"], step_s=seg["step_s"],
-                        cost_s=seg["spinup_s"] + ref_cost["steps"] * seg["step_s"])
-    rows = [{"label": f"nodes_across:{ref['nodes_across']}", "group": "nodes_across",
-             "value": str(ref["nodes_across"]), "reference": True, "status": "completed",
-             "nodes_across": ref["nodes_across"], **ref_cost,
-             **cpu_time(args.ref), **{k: 0.0 for k in OUTPUTS},
-             **{f"{k}_value": ref[k] for k in ("dbar_max", "dmax", "cbar_exit", "exit_time",
-                                               "dxz_max")}}]
+    labels = {item.partition("=")[0] for item in args.runs}
+    rows = kept_rows(args.out_json, ref, labels) if args.keep_recorded else []
+    if ref_dir is not None:
+        ref_cost = cost(ref_dir, spinups)
+        if args.ref_cost_from:
+            seg = cost(run_folder(args.ref_cost_from), {})
+            ref_cost.update(spinup_s=seg["spinup_s"], step_s=seg["step_s"],
+                            cost_s=seg["spinup_s"] + ref_cost["steps"] * seg["step_s"])
+        rows = [r for r in rows if not r["reference"]]
+        rows.insert(0, {"cpu_model": cpu_model(),
+                        "label": f"nodes_across:{ref['nodes_across']}", "group": "nodes_across",
+                        "value": str(ref["nodes_across"]), "reference": True,
+                        "status": "completed", "nodes_across": ref["nodes_across"], **ref_cost,
+                        **cpu_time(args.ref), **{k: 0.0 for k in OUTPUTS},
+                        **{f"{k}_value": ref[k] for k in ("dbar_max", "dmax", "cbar_exit",
+                                                          "exit_time", "dxz_max")}})
     for item in args.runs:
         label, sep, path = item.partition("=")
         group, _, value = label.partition(":")
-        if not sep or not value:
-            raise SystemExit(f"{item!r}: expected GROUP:VALUE=DIR")
         run = folders[item]
         summ = json.loads((run / "summary.json").read_text())
         if summ.get("status") == "failed":
             lat = json.loads((run / "case.resolved.json").read_text())["extra"]["case"]["lattice"]
             step = _failed_step(summ.get("error", ""))
-            rows.append({"label": label, "group": group, "value": value, "reference": False,
+            rows.append({"cpu_model": cpu_model(),
+                         "label": label, "group": group, "value": value, "reference": False,
                          "nodes_across": lat["nodes_across"], "cost_s": None,
                          "status": "unstable", "failed_role": summ.get("failed_role"),
                          "failed_t": None if step is None else
@@ -265,14 +324,15 @@ def main(argv=None):
         to_ref_end = rec["t0_step"] + ref["t_end"] * rec["steps_per_t"]
         if rec["status"] != "completed":
             raise SystemExit(f"{path}: the run's status is {rec['status']!r}, not completed")
-        rows.append({"label": label, "group": group, "value": value, "reference": False,
+        rows.append({"cpu_model": cpu_model(),
+                     "label": label, "group": group, "value": value, "reference": False,
                      "status": "completed", "nodes_across": rec["nodes_across"], **cost(run, spinups, steps=round(to_ref_end)),
                      **cpu_time(path), **errors(rec, ref),
                      **{f"{k}_value": rec[k] for k in ("dbar_max", "dmax", "cbar_exit",
                                                        "exit_time", "dxz_max")}})
-    from bench._stream import cpu_model
-
-    result = {"cpu_model": cpu_model(), "reference": str(Path(args.ref).name),
+    machines = sorted({r["cpu_model"] for r in rows if r.get("cpu_model")})
+    result = {"cpu_model": cpu_model(), "cpu_models_of_rows": machines,
+              "reference": args.ref_recorded or str(Path(args.ref).name),
               "reference_nodes_across": ref["nodes_across"],
               "definitions": __doc__.split("\n\n")[2].strip(),
               "order_min_nodes": args.order_min_nodes, "note": args.note,
@@ -283,7 +343,8 @@ def main(argv=None):
     Path(args.out_json).write_text(json.dumps(result, indent=1) + "\n")
     cols = ["label", "group", "value", "nodes_across", "status", "failed_role", "failed_t",
             "cost_s", "spinup_s", "step_s", "cpu_s", *OUTPUTS,
-            "dxz_max_value", "dbar_max_value", "dmax_value", "cbar_exit_value", "exit_time_value"]
+            "dxz_max_value", "dbar_max_value", "dmax_value", "cbar_exit_value", "exit_time_value",
+            "cpu_model"]
     with open(args.out_csv, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols, extrasaction="ignore")
         w.writeheader()

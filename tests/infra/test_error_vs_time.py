@@ -89,3 +89,30 @@ def test_failed_step_is_read_from_the_instability_message(evt):
            "force at step 1712, node 738 at (79.57, 6.7, 93.39) (in membrane.forces at step 1712)")
     assert evt._failed_step(msg) == 1712
     assert evt._failed_step("participant 'flow' failed: MemoryError") is None
+
+
+def test_the_recorded_reference_and_the_kept_rows_reproduce_the_shipped_table(evt, tmp_path):
+    """``--ref-recorded re40_n80 --keep-recorded`` with no new run rebuilds the shipped result
+    from the study's recorded tables: the same rows and presets (the run folders are gone)."""
+    shipped = ROOT / "bench" / "results" / "error_vs_time.json"
+    out = tmp_path / "evt.json"
+    out.write_text(shipped.read_text())
+    old = json.loads(shipped.read_text())
+    new = evt.main(["--ref-recorded", "re40_n80", "--keep-recorded", "--order-min-nodes",
+                    str(old["order_min_nodes"]), "--out-json", str(out),
+                    "--out-csv", str(tmp_path / "evt.csv"), "--out-png", str(tmp_path / "e.png")])
+    strip = [{k: v for k, v in r.items() if k != "cpu_model"} for r in new["runs"]]
+    assert strip == [{k: v for k, v in r.items() if k != "cpu_model"} for r in old["runs"]]
+    for k, o in old["outputs"].items():
+        for level in ("preset_1pct", "preset_5pct", "preset_10pct"):
+            assert new["outputs"][k][level] == o[level]
+
+
+def test_kept_rows_of_another_reference_are_refused(evt, tmp_path):
+    """Rows computed against one reference are not mixed with errors against another."""
+    ref = evt.recorded_reference("re40_n80")
+    other = dict(ref, dbar_max=ref["dbar_max"] * 1.01)
+    with pytest.raises(SystemExit, match="another reference.*dbar_max"):
+        evt.kept_rows(ROOT / "bench" / "results" / "error_vs_time.json", other, set())
+    with pytest.raises(SystemExit, match="no such point"):
+        evt.recorded_reference("no_such_point")
