@@ -28,7 +28,11 @@ run too), so that runs of different lengths compare. Where a sweep folder
 ``time`` with ``TIMEFORMAT="%R %U %S"``), its CPU time is reported too. The observed order of
 convergence with resolution is the least-squares slope of ``log e`` against ``log(1/N)`` over the
 ``nodes_across`` runs (``--order-min-nodes``: only those in the asymptotic range;
-``observed_order_all`` keeps the fit over all of them). For each output, the cheapest run (by wall time) within 1 %, 5 % and
+``observed_order_all`` keeps the fit over all of them). That slope treats the reference as
+exact; ``observed_order_finite_ref`` does not: with ``q(N) = q* + C N^-p`` the error against the
+reference's ``N_ref`` is ``e(N) = |C| (N^-p - N_ref^-p)``, fitted for ``p`` (least squares of
+``log e``, ``C`` eliminated) over the same runs; it is None where the best ``p`` lies on the
+searched range's bounds (0.1, 20). For each output, the cheapest run (by wall time) within 1 %, 5 % and
 10 % of the reference is the preset (by ``cost_s``); the reference itself is the fallback.
 
 Run folders need not outlive the table: ``--ref-recorded POINT`` takes the reference from the
@@ -177,6 +181,23 @@ def observed_order(rows, output, min_nodes: int = 0) -> float | None:
         return None
     n, e = np.array(pts, dtype=float).T
     return float(-np.polyfit(np.log(n), np.log(e), 1)[0])
+
+
+def observed_order_finite_ref(rows, output, n_ref: int, min_nodes: int = 0) -> float | None:
+    """The order ``p`` of ``e(N) = |C| (N^-p - n_ref^-p)`` fitted to the resolution runs with at
+    least ``min_nodes`` across (module docstring; None with fewer than 2, or on a bound)."""
+    pts = [(r["nodes_across"], r[output]) for r in rows
+           if r["group"] == "nodes_across" and r.get(output) and not r["reference"]
+           and min_nodes <= r["nodes_across"] < n_ref]
+    if len(pts) < 2:
+        return None
+    n, e = np.array(pts, dtype=float).T
+    ps = np.linspace(0.1, 20.0, 19901)
+    g = np.log(n[None, :] ** -ps[:, None] - float(n_ref) ** -ps[:, None])
+    res = np.log(e)[None, :] - g
+    cost = ((res - res.mean(axis=1, keepdims=True)) ** 2).sum(axis=1)
+    i = int(np.argmin(cost))
+    return None if i in (0, len(ps) - 1) else float(ps[i])
 
 
 def presets(rows, output) -> dict:
@@ -338,6 +359,8 @@ def main(argv=None):
               "order_min_nodes": args.order_min_nodes, "note": args.note,
               "outputs": {k: {"observed_order": observed_order(rows, k, args.order_min_nodes),
                               "observed_order_all": observed_order(rows, k),
+                              "observed_order_finite_ref": observed_order_finite_ref(
+                                  rows, k, ref["nodes_across"], args.order_min_nodes),
                               **presets(rows, k)} for k in OUTPUTS},
               "runs": rows}
     Path(args.out_json).write_text(json.dumps(result, indent=1) + "\n")

@@ -116,3 +116,16 @@ def test_kept_rows_of_another_reference_are_refused(evt, tmp_path):
         evt.kept_rows(ROOT / "bench" / "results" / "error_vs_time.json", other, set())
     with pytest.raises(SystemExit, match="no such point"):
         evt.recorded_reference("no_such_point")
+
+
+def test_observed_order_with_the_references_own_error(evt):
+    """Errors against a finite reference, e = C (N^-p - N_ref^-p), give back p; the slope that
+    treats the reference as exact overstates it; a range bound gives None."""
+    rows = [_row("ref", 80, 1000.0, 0.0, reference=True)]
+    rows += [_row(str(n), n, 10.0 * n, 3.0 * (n ** -2.0 - 80.0 ** -2.0)) for n in (40, 48, 60)]
+    assert evt.observed_order_finite_ref(rows, "dxz", 80) == pytest.approx(2.0, abs=2e-3)
+    assert evt.observed_order_finite_ref(rows, "dxz", 80, min_nodes=48) == pytest.approx(2.0, abs=2e-3)
+    assert evt.observed_order(rows, "dxz", 48) > 3.0
+    flat = [_row("ref", 80, 1000.0, 0.0, reference=True), _row("40", 40, 1.0, 0.1),
+            _row("60", 60, 1.0, 0.1)]  # no decrease: the fit runs to the lower bound
+    assert evt.observed_order_finite_ref(flat, "dxz", 80) is None
