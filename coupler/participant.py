@@ -22,6 +22,7 @@ and restarted bitwise (:mod:`coupler.restart`); the loop does the rest.
 from __future__ import annotations
 
 import abc
+import contextlib
 import os
 import signal
 import sys
@@ -298,7 +299,7 @@ def _check_outputs(plan: Plan, role: str, where: str, outputs, expected) -> dict
 def run_participant(participant: Participant, link, nsteps: int, scheme=Scheme.SERIAL, *,
                     threads: int = 1, out_dir=None, recorder=None,
                     on_step: Callable[[int], None] | None = None, checkpoint_every: int = 0,
-                    restart: bool = False, progress: bool = False) -> Result:
+                    restart: bool = False, progress: bool = False, compute_lock=None) -> Result:
     """The standard loop of one participant.
 
     initialize -> for each step, for each of its stages: read inputs, advance,
@@ -326,6 +327,11 @@ def run_participant(participant: Participant, link, nsteps: int, scheme=Scheme.S
         Continue from this participant's checkpoint in ``out_dir/checkpoints``.
     progress : bool
         :attr:`Context.progress`: the participant may report long work of its own.
+    compute_lock : context manager, optional
+        Held around every call into the participant (initialize, restore, advance,
+        diagnostics, checkpoint, finalize): participants in threads of one process that must
+        not compute at the same time share one (:func:`coupler.transports.inprocess.run_inprocess`
+        under a threading layer that is not threadsafe); None: none.
 
     Returns
     -------
@@ -358,14 +364,15 @@ def run_participant(participant: Participant, link, nsteps: int, scheme=Scheme.S
                        restart_step=None if restored is None else restored.step)
     try:
         return _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step,
-                     timings, t_start, int(checkpoint_every), restored, progress)
+                     timings, t_start, int(checkpoint_every), restored, progress,
+                     contextlib.nullcontext() if compute_lock is None else compute_lock)
     finally:
         if recorder is not None:
             recorder.close()
 
 
 def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, timings, t_start,
-          every=0, restored=None, progress=False):
+          every=0, restored=None, progress=False, guard=contextlib.nullcontext()):
     role = participant.role
     first = 0 if restored is None else restored.step
     context = Context(role=role, nsteps=int(nsteps), scheme=plan.scheme, threads=int(threads),
@@ -399,8 +406,9 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
     init_in = {n: link.recv(n, INIT) for n in plan.init_inputs(role)}
     timings["exchange"] += time.perf_counter() - t0
     t0 = time.perf_counter()
-    init_out = _check_outputs(plan, role, "initialize",
-                              participant.initialize(context, init_in), plan.init_outputs(role))
+    with guard:
+        init_out = participant.initialize(context, init_in)
+    init_out = _check_outputs(plan, role, "initialize", init_out, plan.init_outputs(role))
     timings["initialize"] = time.perf_counter() - t0
     apply_threads(threads)  # numba may have been imported by initialize
     result = Result(role=role, first_step=first)
@@ -411,7 +419,8 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
     timings["exchange"] += time.perf_counter() - t0
     if restored is not None:
         t0 = time.perf_counter()
-        participant.restore_state(restored.arrays, restored.meta)
+        with guard:
+            participant.restore_state(restored.arrays, restored.meta)
         timings["initialize"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         for name, array in restored.inflight.items():
@@ -431,7 +440,8 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
     last = {}  # the latest in-flight writes (references), for a checkpoint when stopped
     for step in range(first, nsteps):
         if not link.begin_step(step):
-            _stop(participant, role, plan, step, first, every, out_dir, last, result)
+            with guard:
+                _stop(participant, role, plan, step, first, every, out_dir, last, result)
         saving = every and (step + 1) % every == 0
         for stage in stages:
             t0 = time.perf_counter()
@@ -441,9 +451,9 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
                 inputs[n] = init_in[n] if src == INIT and n in init_in else read(n, src)
             t1 = time.perf_counter()
             try:
-                outputs = _check_outputs(plan, role, stage,
-                                         participant.advance(stage, step, inputs),
-                                         plan.outputs(role, stage))
+                with guard:
+                    outputs = participant.advance(stage, step, inputs)
+                outputs = _check_outputs(plan, role, stage, outputs, plan.outputs(role, stage))
             except Exception as exc:
                 exc.add_note(f"in {role}.{stage} at step {step}")
                 raise
@@ -459,7 +469,8 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
             t3 = time.perf_counter()
             timings[stage] += t2 - t1
             timings["exchange"] += (t1 - t0) + (t3 - t2)
-        diag = participant.diagnostics(step)
+        with guard:
+            diag = participant.diagnostics(step)
         if diag:
             keys = [f"{role}.{k}" for k in diag]
             if result.diagnostics and keys != list(result.diagnostics):
@@ -470,8 +481,9 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
                 result.diagnostics.setdefault(f"{role}.{key}", []).append(float(value))
         if saving:
             t0 = time.perf_counter()
-            save_coupled(Path(out_dir) / CHECKPOINTS, role, plan.roles, step + 1, participant,
-                         kept, result, plan.scheme.value)
+            with guard:
+                save_coupled(Path(out_dir) / CHECKPOINTS, role, plan.roles, step + 1,
+                             participant, kept, result, plan.scheme.value)
             kept = {}
             timings["checkpoint"] += time.perf_counter() - t0
         if step + 1 == warm_step:
@@ -481,7 +493,9 @@ def _loop(participant, link, plan, nsteps, threads, out_dir, recorder, on_step, 
                            "participant": dict(getattr(participant, "timings", None) or {})}
         if on_step is not None:
             on_step(step)
-    result.summary = {f"{role}.{k}": v for k, v in (participant.finalize() or {}).items()}
+    with guard:
+        summary = participant.finalize() or {}
+    result.summary = {f"{role}.{k}": v for k, v in summary.items()}
     t0 = time.perf_counter()
     link.finish()
     timings["exchange"] += time.perf_counter() - t0

@@ -194,7 +194,7 @@ def _kernel(name: str) -> DeltaKernel:
         ) from None
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _phi(code, r):
     """One-dimensional kernel ``phi(r)`` for the kernel ``code`` (see module table)."""
     a = abs(r)
@@ -220,7 +220,7 @@ def _phi(code, r):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _phi_array(code, r, out):
     for i in range(r.size):
         out[i] = _phi(code, r[i])
@@ -248,7 +248,7 @@ def phi(name: str, r) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _axis_weights(code, width, x):
     """First support index and the ``width`` weights along one axis.
 
@@ -265,7 +265,7 @@ def _axis_weights(code, width, x):
     return i0, (w0, w1, w2, w3)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _wrap(i, n, periodic):
     """Index ``i`` on an axis of ``n`` nodes: wrapped if periodic, -1 if outside."""
     if periodic:
@@ -276,7 +276,7 @@ def _wrap(i, n, periodic):
     return i
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _point_norm(code, width, px, py, pz, nx, ny, nz, perx, pery, perz, mask, use_mask, mode):
     """Normalisation factor of one point's weights: ``1 / sum(kept weights)`` or 1.
 
@@ -316,7 +316,7 @@ def _point_norm(code, width, px, py, pz, nx, ny, nz, perx, pery, perz, mask, use
     return 1.0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _interpolate_reference(u, points, out, code, width, perx, pery, perz, mask, use_mask, mode):
     """Interpolate a vector lattice field at points.
 
@@ -385,7 +385,7 @@ def _interpolate_reference(u, points, out, code, width, perx, pery, perz, mask, 
     return nbad, (first if nbad > 0 else -1)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _spread_reference(forces, points, field, code, width, perx, pery, perz, mask, use_mask, mode):
     """Spread point forces onto a vector lattice field (accumulating).
 
@@ -480,14 +480,14 @@ _NO_MASK = np.ones((1, 1, 1), dtype=np.uint8)
 _FAST = {"reassoc", "contract"}
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _first_node(x, width):
     """First support node ``ceil(x - width / 2)`` of a coordinate (the one formula used for
     the weights and for the slab a point is sorted into)."""
     return int(np.ceil(x - 0.5 * width))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _axis_weights_closed(code, width, x):
     """First support index ``i0 = ceil(x - width / 2)`` and the weights
     ``phi(x - i0 - a)``, ``a = 0 .. width-1``, along one axis, in closed form.
@@ -525,7 +525,7 @@ def _axis_weights_closed(code, width, x):
     return i0, (1.0 - d, d, 0.0, 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _box_inside(ix, iy, iz, width, nx, ny, nz, mask, use_mask):
     """Whether the ``width^3`` support box at ``(ix, iy, iz)`` lies inside the array and,
     with a mask, on usable nodes only (then no weight is lost: ``norm = 1``)."""
@@ -540,7 +540,7 @@ def _box_inside(ix, iy, iz, width, nx, ny, nz, mask, use_mask):
     return True
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _full_boxes(mask, width, full):
     """``full[i, j, k] = 1`` where the ``width^3`` box of nodes from ``(i, j, k)`` lies in the
     array with every node usable (``mask`` nonzero), else 0: a minimum filter, one axis
@@ -572,7 +572,7 @@ def _full_boxes(mask, width, full):
                 full[i, j, k] = v
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _norm_from_weights(w, q, ix, iy, iz, width, nx, ny, nz, perx, pery, perz, mask, use_mask, mode):
     """Boundary-rule factor of support row ``q`` from its stored weights (the rule of
     :func:`_point_norm`): 1 when no support node is lost, else ``1 / sum(kept weights)``
@@ -598,7 +598,7 @@ def _norm_from_weights(w, q, ix, iy, iz, width, nx, ny, nz, perx, pery, perz, ma
     return 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _support_keys(points, width, nx, ny, perx, pery, yb, nyb, key):
     """Sort key of every point, ``key[p] = kx * nyb + ky // yb``, with ``kx`` the node
     ``_first_node(X_p) + width // 2`` along x (wrapped on a periodic axis, clamped into
@@ -618,7 +618,7 @@ def _support_keys(points, width, nx, ny, perx, pery, yb, nyb, key):
             key[p] = kx * nyb + ky
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sort_points(key, cnt, per_slab, points, order, start, xs):
     """Counting sort of the points by ``(key, index)``, ``O(N + buckets)``: neighbouring
     points follow one another (fewer cache misses), and ``order[start[s]:start[s + 1]]``
@@ -647,7 +647,7 @@ def _sort_points(key, cnt, per_slab, points, order, start, xs):
         cnt[j] = q + 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _thread_slabs(start, ncolour, col, k, nthreads):
     """The slabs of colour ``col`` that thread ``k`` of ``nthreads`` takes:
     ``range(s0, s1, step)``. Colour 0 (1) holds the even (odd) slabs, colour 2 the last slab
@@ -681,7 +681,7 @@ def _thread_slabs(start, ncolour, col, k, nthreads):
     return s0, s1, step
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _fill_weights(xs, code, width, lo, hi, i0, w):
     """``i0[q]`` and ``w[q]`` (:func:`_axis_weights_closed`) of the sorted points ``xs[q]``,
     ``lo <= q < hi``: one loop over their ``3 (hi - lo)`` coordinates (flat views of the
@@ -708,7 +708,7 @@ def _fill_weights(xs, code, width, lo, hi, i0, w):
             wf[4 * m + 3] = ws[3]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _support_fill(xs, code, width, nx, ny, nz, perx, pery, perz, mask, use_mask, full, use_full,
                   mode, order, start, ncolour, nthreads, i0, w, norm, inside):
     """Support row ``q`` of point ``p = order[q]`` (at ``xs[q]``): first node ``i0[q, a] =
@@ -750,7 +750,7 @@ def _support_fill(xs, code, width, nx, ny, nz, perx, pery, perz, mask, use_mask,
     return nbad, (first if nbad > 0 else -1)
 
 
-@njit(cache=True, fastmath=_FAST, inline="always")
+@njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
 def _interpolate_box(u, q, i0, w, width):
     """``sum_abc w[q,0,a] w[q,1,b] w[q,2,c] u(i0 + (a, b, c))`` (Peskin 2002 eq. 4.8) for a
     support box inside the array: z offset ``c`` outermost, so that the ``c`` loop (the
@@ -780,7 +780,7 @@ def _interpolate_box(u, q, i0, w, width):
     return s0, s1, s2
 
 
-@njit(cache=True, parallel=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, parallel=True, fastmath=_FAST)
 def _interpolate_pre(u, out, i0, w, norm, inside, width, perx, pery, perz, mask, use_mask, order,
                      start, ncolour, nthreads):
     """``U_p = norm_p sum_abc w[q,0,a] w[q,1,b] w[q,2,c] u(i0[q] + (a, b, c))`` over the kept
@@ -884,7 +884,7 @@ def _row_axpy4(typingctx, a, i, g, z, j):
     return sig, codegen
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _spread_box4(forces, field, p, q, i0, w, nm):
     """``f(x) += norm_p F_p w[q,0,a] w[q,1,b] w[q,2,c]`` (Peskin 2002 eq. 4.7) for point
     ``p`` (support row ``q``) of width 4 whose support box lies inside the array: one
@@ -908,7 +908,7 @@ def _spread_box4(forces, field, p, q, i0, w, nm):
             _row_axpy4(field, o + ncell + ncell, wab * f2, w, jz)
 
 
-@njit(cache=True, fastmath={"contract"}, inline="always")
+@njit(cache=True, nogil=True, fastmath={"contract"}, inline="always")
 def _spread_box(forces, field, p, q, i0, w, nm, width):
     """``f(x) += norm_p F_p w[q,0,a] w[q,1,b] w[q,2,c]`` (Peskin 2002 eq. 4.7) for point
     ``p`` (support row ``q``) whose support box lies inside the array, node by node (x, y,
@@ -937,7 +937,7 @@ def _spread_box(forces, field, p, q, i0, w, nm, width):
                 field[c2, i, j, k] += wt * f2
 
 
-@njit(cache=True, fastmath={"contract"})
+@njit(cache=True, nogil=True, fastmath={"contract"})
 def _spread_one(forces, field, p, q, i0, w, norm, width, perx, pery, perz, mask, use_mask):
     """``f(x) += norm_p F_p w[q,0,a] w[q,1,b] w[q,2,c]`` over the kept support nodes for
     point ``p`` (support row ``q``; Peskin 2002 eq. 4.7, the transpose of the general loop
@@ -972,7 +972,7 @@ def _spread_one(forces, field, p, q, i0, w, norm, width, perx, pery, perz, mask,
                 field[2, i, j, k] += wt * f2
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _spread_pre(forces, field, i0, w, norm, inside, width, perx, pery, perz, mask, use_mask,
                 order, start, ncolour, nthreads):
     """Spread (Peskin 2002 eq. 4.7) with the support rows of :func:`_support_fill`, in

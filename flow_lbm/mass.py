@@ -26,7 +26,7 @@ __all__ = ["plane_mass_dense", "plane_mass_table", "plane_mass_sparse", "ordered
            "shift_sparse", "plane_run_ptr"]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def plane_mass_dense(views, mask, out):
     """``out[q, i] = sum_{j, k: mask[i, j, k]} f_q[i, j, k]`` (float64, C order, from 0) for the
     19 (nx, ny, nz) arrays ``views`` (the storage's pre-collision populations)."""
@@ -65,7 +65,7 @@ def plane_mass_sparse(F2, runs, offs, plane_ptr, mask_flat, odd, opp, out):
                    np.zeros(0, F2.dtype), False)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def ordered_total(P):
     """``sum_q (sum_i P[q, i])``, each sum in index order from 0."""
     total = 0.0
@@ -83,7 +83,7 @@ def shift_sparse(F2, runs, offs, plane_ptr, mask_flat, odd, opp, add):
     _interior_runs(F2, runs, offs, plane_ptr, mask_flat, odd, opp, np.zeros((0, 0)), add, True)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _interior_runs(F2, runs, offs, plane_ptr, mask_flat, odd, opp, out, add, shift):
     """The loop of :func:`plane_mass_sparse` (``shift`` False: ``out[q, i]`` the plane sums)
     and :func:`shift_sparse` (True: ``F2 += add[q]``) over the interior nodes' runs, by plane."""

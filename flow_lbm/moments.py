@@ -41,7 +41,7 @@ def parity_planes(time_step, shape):
     return D3Q19.opposite.astype(np.int64), offset
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def velocity_box_dense(p0, p1, p2, p3, p4, p5, p6, p7, p8, p9, p10, p11, p12, p13, p14, p15, p16,
                        p17, p18, offset, fx, fy, fz, bx, by, bz, mask,
                        lo0, hi0, lo1, hi1, lo2, hi2, out):
@@ -95,7 +95,7 @@ def velocity_box_dense(p0, p1, p2, p3, p4, p5, p6, p7, p8, p9, p10, p11, p12, p1
                     out[2, i, j, k] = (jz + 0.5 * (bz + fz[i, j, k])) / rho
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def zero_solid_box(mask, lo0, hi0, lo1, hi1, lo2, hi2, out):
     """``u = 0`` at the solid nodes (``mask`` 0) of the box [lo, hi) (the sparse storage holds
     no populations there)."""
@@ -108,7 +108,7 @@ def zero_solid_box(mask, lo0, hi0, lo1, hi1, lo2, hi2, out):
                     out[2, i, j, k] = 0.0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def velocity_runs_sparse(p0, p1, p2, p3, p4, p5, p6, p7, p8, p9, p10, p11, p12, p13, p14, p15,
                          p16, p17, p18, runs, offs, col, runpos, fx, fy, fz, bx, by, bz,
                          lo0, hi0, lo1, hi1, lo2, hi2, out):
@@ -186,7 +186,7 @@ def velocity_runs_sparse(p0, p1, p2, p3, p4, p5, p6, p7, p8, p9, p10, p11, p12, 
             out[2, i, j, k] = (jz + 0.5 * (bz + fz[li])) / rho
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def face_kernel(F2, plane, idx_f, idx_ff, mode, ub, rhob, ni, nj, nk, fi, fj, fk, out, a, b):
     """Velocity at the inlet/outlet face nodes ``n`` as :meth:`FlowSolver.velocity` reports
     it: the prescribed ``u_b`` (velocity openings, mode 0), ``rho0 u_b / rho_b`` (mass-flux

@@ -437,7 +437,7 @@ class FlowSection:
         return self.re * self.nu / width
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _speed_scan(u, lo0, hi0, lo1, hi1, lo2, hi2, bound, row_max, row_bad):
     """Per x row ``i`` of the box [lo, hi) of the field ``u`` (3, nx, ny, nz): the largest
     ``|u|^2`` into ``row_max[i]`` and the flat lattice index of the first node whose speed is
@@ -493,7 +493,7 @@ def macroscopic_velocity(solver, out, box=None):
     return solver.velocity_box(out, box)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _contrast_reset(inside, tau, tau_out, lo0, hi0, lo1, hi1, lo2, hi2):
     """Outside flags and ``tau = tau_out`` on the box [lo, hi) (the previous membrane box)."""
     for i in range(lo0, hi0):
@@ -503,7 +503,7 @@ def _contrast_reset(inside, tau, tau_out, lo0, hi0, lo1, hi1, lo2, hi2):
                 tau[i, j, k] = tau_out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _contrast_tau(inside, tau, tau_in, tau_out, lo0, hi0, lo1, hi1, lo2, hi2):
     """Relaxation time per node on the box [lo, hi): ``tau_in = 1/2 + lambda (tau_out - 1/2)``
     (``nu = c_s^2 (tau - 1/2)``, c_s^2 = 1/3, so ``nu_in = lambda nu_out``) where the node is

@@ -35,7 +35,7 @@ from numba import njit
 __all__ = ["bending_forces", "bending_energy_numpy", "bending_forces_numpy"]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _tri_geom(x, tri, t, V):
     """Edge vectors V[c] opposite corner c and squared lengths V[3, c]; returns (n, |n|)."""
     for c in range(3):
@@ -51,7 +51,7 @@ def _tri_geom(x, tri, t, V):
     return nx, ny, nz, np.sqrt(nx * nx + ny * ny + nz * nz)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def bending_forces(x, tri, k_c, work_g, work_a, work_v, out_f):
     """Add the bending force -dE_b/dx to out_f (N, 3); return E_b (energy and force in the module
     docstring).

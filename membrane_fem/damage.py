@@ -23,7 +23,7 @@ from numba import njit
 __all__ = ["update_damage", "node_average"]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def update_damage(Y, Y_max, d, Y_D_Gs, Y_C_Gs, residual, factor):
     """Update Y_max <- max(Y_max, Y), d from eqn (13) capped at 1, never decreasing; the energy factor
     max(1 - d, residual). Returns the number of fully damaged triangles (d == 1)."""

@@ -19,7 +19,7 @@ from .laws import principal_tensions as _tens
 __all__ = ["elastic_forces", "energy_density", "strain_energy"]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def elastic_forces(x, tri, area0, K, factor, code, p0, p1, out_f, out_W):
     """Elastic forces f = -dE/dx with E = sum_t factor_t A0_t W(I1_t, I2_t); accumulates into out_f.
 
@@ -90,7 +90,7 @@ def elastic_forces(x, tri, area0, K, factor, code, p0, p1, out_f, out_W):
     return energy
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def energy_density(x, tri, area0, K, code, p0, p1, out_W, out_tens):
     """Undamaged W per triangle and its principal stretches/tensions (lambda1, lambda2, tau1, tau2)
     into out_tens (M, 4); for output and the damage update without forces."""
@@ -122,7 +122,7 @@ def energy_density(x, tri, area0, K, code, p0, p1, out_W, out_tens):
 
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def strain_energy(x, tri, area0, K, code, p0, p1, out_W):
     """Undamaged energy density W = Y per triangle into out_W (M,) (the damage update's input;
     same invariants as :func:`elastic_forces`)."""

@@ -37,7 +37,7 @@ from .viscosity import update_coefficients, viscous_forces, viscous_forces_numpy
 __all__ = ["Membrane", "MembraneRuptureError", "DamageParams"]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _axpy(x, v, dt):
     """x += dt * v in place (no temporary)."""
     for i in range(x.shape[0]):
@@ -45,7 +45,7 @@ def _axpy(x, v, dt):
             x[i, k] += dt * v[i, k]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _row_scan(a):
     """Largest squared row norm of the (N, 3) array ``a``, its row, and the first row whose
     norm is not finite (-1: none); one pass, no allocation."""

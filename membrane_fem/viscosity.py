@@ -34,7 +34,7 @@ from numba import njit
 __all__ = ["viscous_forces", "viscous_update", "update_coefficients", "green_strain", "viscous_forces_numpy"]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _strain(x, tri, Dm_inv, t):
     i0 = tri[t, 0]; i1 = tri[t, 1]; i2 = tri[t, 2]
     a = Dm_inv[t, 0]; b = Dm_inv[t, 1]; c = Dm_inv[t, 2]; d = Dm_inv[t, 3]
@@ -51,7 +51,7 @@ def _strain(x, tri, Dm_inv, t):
     return f0x, f0y, f0z, f1x, f1y, f1z, e11, e22, e12
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def viscous_forces(x, tri, area0, Dm_inv, Ev, G1, K1, out_f):
     """Add the Maxwell-branch force -dW_M/dx (module docstring) to out_f (N, 3); return sum W_M.
 
@@ -85,7 +85,7 @@ def viscous_forces(x, tri, area0, Dm_inv, Ev, G1, K1, out_f):
     return energy
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def viscous_update(x_old, x_new, tri, Dm_inv, Ev, decay, phi):
     """Advance the dashpot strain over one step, exactly for E linear in time between the strains
     E^n of x_old and E^{n+1} of x_new:
@@ -110,7 +110,7 @@ def update_coefficients(dt: float, t_M: float) -> tuple[float, float]:
     return decay, float(1.0 - (t_M / dt) * (1.0 - decay)) if dt > 0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def green_strain(x, tri, Dm_inv, out_E):
     """Green-Lagrange strain (E11, E22, E12) of every triangle into out_E (M, 3)."""
     for t in range(tri.shape[0]):

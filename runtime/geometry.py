@@ -83,7 +83,7 @@ class CutLinks:
         return int(self.b.shape[0])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cast(positions, triangles, axis, shape, eps):
     """Crossings of all lattice lines parallel to ``axis`` with the triangles.
 
@@ -197,7 +197,7 @@ def _cast(positions, triangles, axis, shape, eps):
     return lo1, lo2, n1, n2, counts, s_out, tri_out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _flags_from_z(shape, eps, lo1, lo2, n1, n2, start, s):
     """Inside flag by parity: node (i, j, k) is inside when an odd number of the crossings of its
     z-line lie below ``k + e_z``."""
@@ -221,7 +221,7 @@ def _flags_from_z(shape, eps, lo1, lo2, n1, n2, start, s):
     return flags
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cuts_from_axis(axis, shape, eps, lo1, lo2, n1, n2, start, s, tri, flags, normals):
     """Directed cut links along ``axis``: a link ``k -> k + 1`` is cut when an odd number of crossings
     lies in ``(k + e_a, k + 1 + e_a]``; the first of them gives ``b`` and the triangle."""
@@ -273,7 +273,7 @@ def _cuts_from_axis(axis, shape, eps, lo1, lo2, n1, n2, start, s, tri, flags, no
     return node, sign, bb, tt, nn, ins
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _triangle_normals(positions, triangles):
     """Unit normals ``n_t = (p1 - p0) x (p2 - p0) / |...|`` of the triangles (0 for a
     degenerate triangle), in one pass."""
@@ -334,7 +334,7 @@ def inside_flags(positions: np.ndarray, triangles: np.ndarray, shape) -> np.ndar
     return _flags_from_z(shp, PERTURBATION, lo1, lo2, n1, n2, start, s)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _flags_in_box(eps, lo1, lo2, n1, n2, start, s, b0, e0, b1, e1, b2, e2, flags):
     """Inside flags of the nodes of the box ``[b0, e0) x [b1, e1) x [b2, e2)`` into ``flags``
     (nothing outside the box is touched), by the parity rule of :func:`_flags_from_z`: the
@@ -384,7 +384,7 @@ def mesh_box(positions: np.ndarray, shape) -> tuple:
     return tuple(out)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _floor_extent(positions):
     """``floor`` of the smallest and largest coordinate along each axis, in one pass."""
     lo = np.empty(3, dtype=np.int64)

@@ -29,7 +29,7 @@ FACE_KINDS = {"periodic": 0, "zero_flux": 1, "fixed": 2, "inflow": 2, "outflow":
 FACES = ("x-", "x+", "y-", "y+", "z-", "z+")
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _face(planes, axis, high, kind, cw, n0, n1, n2):
     """Fill the halo of one face for the one population that enters through it (see module doc)."""
     if axis == 0:
@@ -88,7 +88,7 @@ def _face(planes, axis, high, kind, cw, n0, n1, n2):
                     fin[i, j, g] = fin[i, j, b]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def fill_halo(planes, kinds, values):
     """Fill the six faces' halos of the D3Q7 planes (post-collision state) for the next pull.
 
@@ -107,7 +107,7 @@ def fill_halo(planes, kinds, values):
         _face(planes, f // 2, f % 2 == 1, kinds[f], values[f], n0, n1, n2)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def fill_scalar_halo(c, periodic):
     """Halo of a scalar field for centred differences: periodic copy on periodic axes, otherwise the
     boundary value (the hybrid scheme does not use differences on non-periodic boundary nodes).

@@ -30,7 +30,7 @@ __all__ = ["CollisionScheme", "COLLISIONS", "stream_collide_bgk", "stream_collid
 CS2 = 0.25
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def stream_collide_bgk(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, ux, uy, uz, tau,
                        run_ptr, run_lo, run_hi):
     """Pull-stream and BGK-collide every fluid node (the interior nodes of the fluid runs).
@@ -87,7 +87,7 @@ def stream_collide_bgk(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, u
                     g6[i, j, k] = a6 - om * (a6 - e + hz)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def pull_density(f0, f1, f2, f3, f4, f5, f6, conc):
     """Concentration after streaming, ``c(x, t+1) = sum_i g*_i(x - c_i, t)`` (interior of ``conc``).
 
@@ -108,7 +108,7 @@ def pull_density(f0, f1, f2, f3, f4, f5, f6, conc):
                                  + f4[i, j + 1, k] + f5[i, j, k - 1] + f6[i, j, k + 1])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _hybrid_moment(a1, a2, a3, a4, a5, a6, c, cprev, t, ux_, uy_, uz_, bl, dx, dy, dz, k):
     """Post-collision moments of one node of the hybrid-regularised scheme.
 
@@ -137,14 +137,14 @@ def _hybrid_moment(a1, a2, a3, a4, a5, a6, c, cprev, t, ux_, uy_, uz_, bl, dx, d
     return eighth * c, half * cux + r * ax, half * cuy + r * ay, half * cuz + r * az
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _constants(f, beta):
     """``(1/2, 1, 1/8, c_s^2, 1 - beta, 1/4)`` in the type of the array ``f``."""
     T = f.dtype.type
     return T(0.5), T(1.0), T(0.125), T(CS2), T(1.0 - beta), T(0.25)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def stream_collide_hybrid(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, ux, uy, uz, tau,
                           conc, conc_prev, fd_mask, beta):
     """Pull-stream and hybrid-regularised collision (Zhang, Yang, Wang & Shu, Phys. Rev. E 100,
@@ -207,7 +207,7 @@ def stream_collide_hybrid(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6
                 g6[i, j, k] = e - mz
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _pull_slice(f0, f1, f2, f3, f4, f5, f6, m, buf, per_y, per_z, run_ptr, run_lo, run_hi):
     """``buf[j, k] = c(t+1)`` of x-slice ``m`` at its fluid nodes (pull of the post-collision
     populations, same summation order as :func:`pull_density`), with the y/z halo of
@@ -233,7 +233,7 @@ def _pull_slice(f0, f1, f2, f3, f4, f5, f6, m, buf, per_y, per_z, run_ptr, run_l
         buf[j, nz + 1] = buf[j, 1] if per_z else buf[j, nz]
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def stream_collide_hybrid_fused(f0, f1, f2, f3, f4, f5, f6, g0, g1, g2, g3, g4, g5, g6, ux, uy,
                                 uz, tau, fd_mask, beta, periodic, ring, run_ptr, run_lo, run_hi):
     """:func:`stream_collide_hybrid` with the concentration pull fused in: same equations

@@ -11,7 +11,7 @@ __all__ = ["concentration_into", "total", "masked_sum", "set_equilibrium", "clam
            "first_nonfinite", "max_abs"]
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def concentration_into(f0, f1, f2, f3, f4, f5, f6, out):
     """``c(x) = sum_i g*_i(x)`` at every interior node (collision conserves c), into ``out``
     (nx, ny, nz)."""
@@ -25,7 +25,7 @@ def concentration_into(f0, f1, f2, f3, f4, f5, f6, out):
                                 + f6[i + 1, j + 1, k + 1])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def total(f0, f1, f2, f3, f4, f5, f6):
     """Total solute ``sum_x sum_i g*_i(x)`` over the interior, accumulated in float64 in a fixed
     order (reproducible)."""
@@ -43,7 +43,7 @@ def total(f0, f1, f2, f3, f4, f5, f6):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def masked_sum(f0, f1, f2, f3, f4, f5, f6, mask):
     """Solute and node count where ``mask`` (nx, ny, nz) is True."""
     nx, ny, nz = mask.shape
@@ -61,7 +61,7 @@ def masked_sum(f0, f1, f2, f3, f4, f5, f6, mask):
     return s, n
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def set_equilibrium(planes, conc, ux, uy, uz):
     """``g_i = w_i c (1 + c_i . u / c_s^2)`` (``c_s^2 = 1/4``) at every interior node."""
     nx, ny, nz = conc.shape
@@ -78,7 +78,7 @@ def set_equilibrium(planes, conc, ux, uy, uz):
                 planes[6][i + 1, j + 1, k + 1] = 0.125 * c - 0.5 * c * uz[i, j, k]
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def clamp_outside(planes, inside, value, ux, uy, uz):
     """Reset every outside node to the equilibrium at ``value`` (a well-mixed reservoir outside the
     membrane, for the sphere-uptake validation)."""
@@ -97,7 +97,7 @@ def clamp_outside(planes, inside, value, ux, uy, uz):
                     planes[6][i + 1, j + 1, k + 1] = 0.125 * c - 0.5 * c * uz[i, j, k]
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def rest_plane_sum(f0):
     """Sum of the rest population over the interior (parallel; a cheap finiteness probe: every
     kernel writes ``g*_0`` from ``c``, which sums all pulled populations, so a non-finite
@@ -124,7 +124,7 @@ def rest_plane_sum(f0):
     return s
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def rest_plane_absmax(f0, part):
     """``max |g*_0|`` over the interior (parallel over x; NaN if any entry is NaN): the bound
     probe of a step (every kernel writes ``g*_0`` from ``c``, which sums all pulled
@@ -164,7 +164,7 @@ def rest_plane_absmax(f0, part):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def first_nonfinite(planes):
     """Interior index (i, j, k) of the first node with a non-finite population, or (-1, -1, -1)."""
     nx = planes[0].shape[0] - 2
@@ -179,7 +179,7 @@ def first_nonfinite(planes):
     return -1, -1, -1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def max_abs(u):
     """``max |u|`` over every entry of a C-contiguous array (NaN if any entry is NaN), in one
     pass without a temporary."""

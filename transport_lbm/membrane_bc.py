@@ -87,7 +87,7 @@ def link_coefficients(normal_q, b, perm, d_x, d_y):
     return pn / (1.0 + pn * res)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def link_wall_velocity(v, triangles, tri, axis, sign):
     """Normal-to-the-link membrane velocity of each cut link: ``u_w = s (v_0 + v_1 + v_2)_a / 3``
     with ``v_k`` the velocities of the nodes of the cut triangle, ``a`` the link's axis and
@@ -102,7 +102,7 @@ def link_wall_velocity(v, triangles, tri, axis, sign):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def apply_link_flux(planes, nodes, dirs, coef, uwall, inside, values):
     """Overwrite, for every directed cut link, the population its node will pull across the
     membrane, with eq. (1) of the module docstring.
@@ -159,7 +159,7 @@ def apply_link_flux(planes, nodes, dirs, coef, uwall, inside, values):
     return inflow
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _node_c(planes, i, j, k):
     v = 0.0
     for p in range(7):
@@ -167,7 +167,7 @@ def _node_c(planes, i, j, k):
     return v
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _usable(changed, new_flags, side, a, b, c):
     nx, ny, nz = new_flags.shape
     if a < 0 or b < 0 or c < 0 or a >= nx or b >= ny or c >= nz:
@@ -175,7 +175,7 @@ def _usable(changed, new_flags, side, a, b, c):
     return new_flags[a, b, c] == side and not changed[a, b, c]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def refill_flipped(planes, flipped, changed, new_flags, ux, uy, uz):
     """Give nodes that changed side the equilibrium ``g_i = w_i c (1 + 4 c_i . u)`` at a
     concentration interpolated from their new side.
@@ -235,14 +235,14 @@ def refill_flipped(planes, flipped, changed, new_flags, ux, uy, uz):
         planes[6][i + 1, j + 1, k + 1] = 0.125 * c - 0.5 * c * u2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _pc(planes, i, j, k):
     """``c = sum_i g*_i`` at padded index (i, j, k) (collision conserves c, so this is c(t))."""
     return (planes[0][i, j, k] + planes[1][i, j, k] + planes[2][i, j, k] + planes[3][i, j, k]
             + planes[4][i, j, k] + planes[5][i, j, k] + planes[6][i, j, k])
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _side(flags, side, i, j, k):
     """Whether padded index (i, j, k) is an interior node on side ``side``."""
     nx, ny, nz = flags.shape
@@ -251,7 +251,7 @@ def _side(flags, side, i, j, k):
     return flags[i - 1, j - 1, k - 1] == side
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _node_gradient(planes, flags, side, i, j, k, out):
     """``grad c`` at padded node (i, j, k) from nodes on its own side only.
 
@@ -280,7 +280,7 @@ def _node_gradient(planes, flags, side, i, j, k, out):
             out[a] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def apply_gradient(planes, flags, nodes, dirs, bfrac, nu, perm, dnode, cfix, uwall, inside,
                    values):
     """Zhang & Misbah's gradient reconstruction, extended to D3Q7 (c_s^2 = 1/4): overwrite, for

@@ -163,7 +163,7 @@ def wall_geometry(shape, solid=None, periodic=(False, False, False)) -> WallGeom
                         np.concatenate(dirs))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def bounce_back(src, dst, solid_node, fluid_node, direction):
     """Halfway bounce-back of the wall links (module docstring), before the pull stream.
 
@@ -190,7 +190,7 @@ def bounce_back(src, dst, solid_node, fluid_node, direction):
         src[o][si, sj, sk] = src[p][fluid_node[n, 0], fluid_node[n, 1], fluid_node[n, 2]]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def solid_abs_max(f0, f1, f2, f3, f4, f5, f6, solid):
     """``max_x sum_i |g*_i(x)|`` over the solid nodes (0 when none holds any solute)."""
     nx, ny, nz = solid.shape
@@ -210,7 +210,7 @@ def solid_abs_max(f0, f1, f2, f3, f4, f5, f6, solid):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def nodes_abs_max(f0, f1, f2, f3, f4, f5, f6, nodes):
     """``max sum_i |g*_i|`` over the listed nodes (padded indices (B, 3); NaN-propagating)."""
     m = 0.0

@@ -62,7 +62,7 @@ def shell_nodes(shape, lo, hi, solid=None):
     return tuple(np.ascontiguousarray(n[:, a], dtype=np.int64) for a in range(3))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def set_equilibrium_at(g0, g1, g2, g3, g4, g5, g6, ii, jj, kk, c, ux, uy, uz):
     """``g_i = w_i c (1 + c_i . u / c_s^2)`` (D3Q7, ``w_0 = 1/4``, ``w_{1..6} = 1/8``,
     ``c_s^2 = 1/4``) at the padded nodes ``(ii, jj, kk)``; ``u`` is unpadded."""

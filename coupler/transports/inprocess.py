@@ -3,8 +3,11 @@
 Fields move through queues (a copy per write, so a participant may reuse its
 arrays).  The data dependencies of the contract fix every value, so the results
 do not depend on thread timing and equal those of the MPI transport bitwise.
-numba kernels compiled with ``nogil=True`` would overlap across participants (the solvers'
-kernels are not, so far: they take turns on the GIL).
+The solvers' numba kernels are compiled with ``nogil=True``, so participants compute at the
+same time on different cores. Parallel kernels launched from several threads at once need a
+threadsafe numba threading layer (omp or tbb); under ``workqueue``, numba's fallback where
+neither library loads, such launches abort the process, so the participants then take turns
+(one lock around every call into them: :func:`parallel_launch_is_threadsafe`).
 """
 
 from __future__ import annotations
@@ -13,7 +16,9 @@ import queue
 import threading
 import time
 
+import numba
 import numpy as np
+from numba.np.ufunc import parallel as numba_parallel
 
 from coupler.contract import Declaration
 from coupler.participant import Aborted, Interrupted, ParticipantFailed, RunTimeout, \
@@ -21,6 +26,16 @@ from coupler.participant import Aborted, Interrupted, ParticipantFailed, RunTime
 from coupler.transports.base import Link
 
 POLL_S = 0.05
+
+
+def parallel_launch_is_threadsafe() -> bool:
+    """Whether the numba threading layer this process uses lets several Python threads launch
+    parallel kernels at once: every layer but ``workqueue`` (numba's documentation, "Selecting
+    a threading layer for safe parallel execution"). The layer is the one numba picks at its
+    first parallel launch (``NUMBA_THREADING_LAYER``, else tbb, omp, workqueue, the first that
+    loads), started here if no kernel has started it yet."""
+    numba_parallel._launch_threads()  # idempotent: starts the layer numba would start anyway
+    return numba.threading_layer() != "workqueue"
 
 
 class Hub:
@@ -156,6 +171,7 @@ def run_inprocess(participants, nsteps, scheme="serial", *, threads=None, out_di
     """
     roles = [p.role for p in participants]
     hub = Hub(roles)
+    compute_lock = None if parallel_launch_is_threadsafe() else threading.Lock()
     results: dict[str, object] = {}
     threads = threads or {}
     recorders = recorders or {}
@@ -179,7 +195,8 @@ def run_inprocess(participants, nsteps, scheme="serial", *, threads=None, out_di
                 p, ThreadLink(hub, p.role), nsteps, scheme, threads=threads.get(p.role, 1),
                 out_dir=out_dir, recorder=recorders.get(p.role),
                 on_step=None if on_step is None else (lambda s, r=p.role: stepped(r, s)),
-                checkpoint_every=checkpoint_every, restart=restart, progress=progress)
+                checkpoint_every=checkpoint_every, restart=restart, progress=progress,
+                compute_lock=compute_lock)
         except BaseException as exc:
             hub.fail(p.role, exc)
 

@@ -17,7 +17,7 @@ _W = np.ascontiguousarray(D3Q19.w, dtype=np.float64)
 _OPP = np.ascontiguousarray(D3Q19.opposite, dtype=np.int64)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def ghost_fill(F2, nxp, nyp, nzp, axis, slots_hi, slots_lo):
     """Copy periodic images into the ghost layers along ``axis`` for the slots the odd step reads.
 
@@ -47,7 +47,7 @@ def ghost_fill(F2, nxp, nyp, nzp, axis, slots_hi, slots_lo):
                     F2[s, pd] = F2[s, ps]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def ghost_fold(F2, nxp, nyp, nzp, axis, slots_hi, slots_lo):
     """Move what the odd step pushed into the ghost layers back onto the periodic images.
 
@@ -76,7 +76,7 @@ def ghost_fold(F2, nxp, nyp, nzp, axis, slots_hi, slots_lo):
                     F2[s, pd] = F2[s, ps]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def copy_entries(F2, slot, src, dst):
     """F2[slot[n], dst[n]] = F2[slot[n], src[n]]: refresh periodic ghost images of entries the
     fills wrote after the bulk kernel had already filled that row's z ghosts."""
@@ -84,7 +84,7 @@ def copy_entries(F2, slot, src, dst):
         F2[slot[n], dst[n]] = F2[slot[n], src[n]]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _bouzidi_link(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc, n):
     """One wall link ``n`` of :func:`bouzidi_fill` (shared by the serial and parallel loops)."""
     i = dirs[n]
@@ -101,7 +101,7 @@ def _bouzidi_link(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc, n)
         F2[ib, px[n]] = ca[n] * a + cb[n] * b + cc[n] * c
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def bouzidi_fill(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc):
     r"""Interpolated bounce-back for the wall links (coefficients from
     :func:`flow_lbm.boundaries.prepare_links`).
@@ -126,14 +126,14 @@ def bouzidi_fill(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc):
         _bouzidi_link(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc, n)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def bouzidi_fill_par(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc):
     """Parallel twin of :func:`bouzidi_fill` (every link writes its own target)."""
     for n in prange(dirs.shape[0]):
         _bouzidi_link(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc, n)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _nee_node(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode, n):
     """One face node ``n`` of :func:`nee_fill` (shared by the serial and parallel loops)."""
     c, w, opp = _C, _W, _OPP
@@ -180,7 +180,7 @@ def _nee_node(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode, n):
             F2[i, T[n, i]] = val
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def nee_fill(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode):
     r"""Non-equilibrium extrapolation (Guo, Zheng & Shi, Chin. Phys. 11, 366, 2002).
 
@@ -205,7 +205,7 @@ def nee_fill(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode):
         _nee_node(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode, n)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def nee_fill_par(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode):
     """Parallel twin of :func:`nee_fill` (every face node writes its own targets)."""
     for n in prange(pb.shape[0]):

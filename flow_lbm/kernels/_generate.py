@@ -88,7 +88,7 @@ def _kernel(parity, coll, force, tau, dt, uout=False):
         raise ValueError("fieldlam: TRT only")
     extra = (", wc, fmagic, lreg" if lam else "") + (", uo0, uo1, uo2" if uout else "")
     lines = []
-    lines.append("@njit(parallel=True, cache=True)")
+    lines.append("@njit(parallel=True, cache=True, nogil=True)")
     lines.append(f"def {name}({args}, mask, fx, fy, fz, taufld, nx, ny, nz, wa, wb, magic, Fx, Fy, Fz, zfill{extra}):")
     doc = (f'    """AA-pattern {parity} step, {coll.upper()}, force={force}, tau={tau}, {dt}'
            + (', with velocity output' if uout else '') + '.\n\n'

@@ -76,7 +76,7 @@ def get_law(name: str, G_s: float = 1.0, C: float = 1.0) -> Law:
     return Law(name, code, p, derivs, lambda lam, _p=p, _t=tension: _t(lam, *_p))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def law_derivs(code, I1, I2, p0, p1):
     """Dispatch to the law with integer ``code``: (W, W1, W2, W11, W12, W22) at (I1, I2)."""
     if code == 0:
@@ -84,7 +84,7 @@ def law_derivs(code, I1, I2, p0, p1):
     return neohookean.derivs(I1, I2, p0, p1)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def principal_tensions(code, I1, I2, p0, p1):
     """Principal stretches and Cauchy tensions of one triangle (the study's eqn (4)).
 

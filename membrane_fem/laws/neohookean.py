@@ -14,7 +14,7 @@ from numba import njit
 CODE = 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def derivs(I1, I2, G_s, unused):
     """(W, dW/dI1, dW/dI2, d2W/dI1^2, d2W/dI1dI2, d2W/dI2^2) of the neo-Hookean law."""
     j2 = 1.0 + I2

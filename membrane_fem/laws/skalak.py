@@ -12,7 +12,7 @@ from numba import njit
 CODE = 0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def derivs(I1, I2, G_s, C):
     """(W, dW/dI1, dW/dI2, d2W/dI1^2, d2W/dI1dI2, d2W/dI2^2) of the Skalak law."""
     W = 0.25 * G_s * (I1 * I1 + 2.0 * I1 - 2.0 * I2 + C * I2 * I2)
