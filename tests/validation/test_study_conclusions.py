@@ -84,7 +84,7 @@ def test_fig15_the_spiral_turns_the_cell_about_the_outlet_axis():
         assert run(40.0, eta)["turn_deg"] < 5.0
 
 
-@pytest.mark.parametrize("ca", [0.05, 0.1, 0.2])
+@pytest.mark.parametrize("ca", [0.05, 0.1, 0.15, 0.2])
 def test_fig13_inertial_regime_deforms_and_damages_more_at_every_ca(ca):
     """Fig. 13: "for all G_s values considered" the Re 40 cell deforms and is damaged more than
     the Re 0.4 one (D_XZ max and d-bar max larger by more than 5 %, eta = 0, 40 across)."""
@@ -93,10 +93,11 @@ def test_fig13_inertial_regime_deforms_and_damages_more_at_every_ca(ca):
     assert inert["dbar_max"] > 1.05 * visc["dbar_max"]
 
 
-def test_fig13_more_damage_yet_less_uptake_at_re40_below_the_runaway():
-    """Fig. 13 / conclusion 4 at Ca = 0.1, where the 40-across Re 40 damage does not run away:
-    d-bar max larger at Re 40, c-bar at exit lower (each by more than 10 %)."""
-    visc, inert = run(0.4, 0.0, ca=0.1), run(40.0, 0.0, ca=0.1)
+@pytest.mark.parametrize("ca", [0.1, 0.15])
+def test_fig13_more_damage_yet_less_uptake_at_re40_below_the_runaway(ca):
+    """Fig. 13 / conclusion 4 at Ca = 0.1 and 0.15, where the 40-across Re 40 damage does not
+    run away: d-bar max larger at Re 40, c-bar at exit lower (each by more than 10 %)."""
+    visc, inert = run(0.4, 0.0, ca=ca), run(40.0, 0.0, ca=ca)
     assert inert["dbar_max"] > 1.1 * visc["dbar_max"]
     assert inert["cbar_exit"] < 0.9 * visc["cbar_exit"]
 
