@@ -84,7 +84,7 @@ MEASURED_BOUNDS = {"weber": 20.0, "weber_nodes": 16, "weber_exponent": 2.982,
                    "eta_nodes_max": 16, "tau_high": 1.0, "weber_accurate": 8.0,
                    "cell_re_accurate": 2.5, "t_end_coarse": 1.5, "coarse_nodes": 40,
                    "tau_solute_accurate": 0.505, "spiral_re": 43.0, "late_nodes": 80,
-                   "t_end_late": 1.3}
+                   "t_end_late": 1.3, "bgk_nodes": 40, "t_end_bgk": 1.9}
 """The coupled scene's measured bounds (docs/validation/stability_map.md, fitted from
 docs/validation/stability_map.json by docs/validation/stability_map.py): the Re 40 case
 (lambda_mu = 5, damage on) at 12-24 across run to t U/l = 1.5.
@@ -112,7 +112,12 @@ weber_eta`` (the Re 80 cell of cases/paper/study/re80_eta.toml tangled at t U/l 
 across and its node force passed the coupling's bound at 1.31 at 48 across; at eta = 10 it ran
 to 4.5 at 40 across; nothing measured between 48 and 80 across), the solute's
 relaxation time ``tau_g = 4 D + 1/2`` below ``tau_solute_accurate`` (the transport alone in the
-scene's flow undershoots below zero by more than 1 % of the peak)."""
+scene's flow undershoots below zero by more than 1 % of the peak).
+
+The BGK collision (``flow.collision = "bgk"``) with damage at ``Re Ca >= weber_accurate`` and
+``eta < weber_eta`` beyond ``t_end_bgk``: refused up to ``bgk_nodes`` across, warned above (not
+measured there). The Re 40, Ca 0.2 cell at 40 across stopped on the membrane force at t U/l =
+1.93 with BGK where TRT ran to 3.8 (docs/validation/swapped_solvers.md)."""
 CELL_PECLET_MAX = 3.75
 """Largest admissible cell Peclet number of the solute, ``U / D = Pe / a`` in lattice units. The
 bulk D3Q7 hybrid scheme is linearly stable at these speeds for any ``D`` here
@@ -382,7 +387,7 @@ def weber_max(nodes_across: int, bounds: dict | None = None) -> float:
 
 
 def measured_bounds(g: "CrossSlotGroups", *, tau: float, u: float, G_s: float,
-                    tkey: str) -> list[str]:
+                    tkey: str, collision: str = "trt") -> list[str]:
     """Refuse a case outside the measured stable region of the coupled scene; return the
     accuracy warnings of one inside it but outside the measured accurate region
     (:data:`MEASURED_BOUNDS`, docs/validation/stability_map.md).
@@ -395,7 +400,8 @@ def measured_bounds(g: "CrossSlotGroups", *, tau: float, u: float, G_s: float,
         weber_accurate``: the damaged cell tangles late); ``tkey`` (``case.mach`` or
         ``case.tau``: the lattice ``G_s`` above the measured bound, a relaxation time below
         ``tau_min``, a soft membrane at a large ``tau_out``); ``case.eta`` (above ``eta_max``
-        with the default Maxwell time).
+        with the default Maxwell time); ``flow.collision`` (BGK with late damage up to
+        ``bgk_nodes`` across).
     """
     b = MEASURED_BOUNDS
     if b is None:
@@ -468,6 +474,16 @@ def measured_bounds(g: "CrossSlotGroups", *, tau: float, u: float, G_s: float,
             raise CaseError(msg + f"; use nodes_across >= {b['coarse_nodes']} or t_end <= "
                             f"{b['t_end_coarse']:g}")
         out.append(msg)
+    if (collision == "bgk" and g.damage and we >= b["weber_accurate"] * (1 - 1e-12)
+            and g.eta < b["weber_eta"] and g.t_end > b["t_end_bgk"]):
+        msg = (f"flow.collision: 'bgk' with damage at Re Ca = {we:.4g} (>= "
+               f"{b['weber_accurate']:g}) and case.t_end = {g.t_end:g} beyond t U/l = "
+               f"{b['t_end_bgk']:g}: the Re 40, Ca 0.2 cell stopped on the membrane force at t U/l "
+               f"= 1.93 at 40 across with BGK, where TRT ran to 3.8 "
+               "(docs/validation/swapped_solvers.md, stability_map.md)")
+        if n <= b["bgk_nodes"]:
+            raise CaseError(msg + f"; use flow.collision = 'trt' or t_end <= {b['t_end_bgk']:g}")
+        out.append(msg + f"; not measured above {b['bgk_nodes']} across")
     if (g.damage and n < b["late_nodes"] and g.t_end > b["t_end_late"] and g.eta < b["weber_eta"]
             and g.re > b["spiral_re"]):
         out.append(
@@ -593,7 +609,7 @@ def resolve(g: CrossSlotGroups, collision: str = "trt", kernel: str = "peskin4")
             f"{el['viscous']:.3g}, the smaller must be <= {STABILITY_LIMIT:g}; G_s = {G_s:.4g}, "
             f"k_c = {k_c:.4g}); a smaller time step (lower tau or mach) or more nodes_across "
             "lowers them")
-    for msg in measured_bounds(g, tau=tau, u=u, G_s=G_s, tkey=tkey):
+    for msg in measured_bounds(g, tau=tau, u=u, G_s=G_s, tkey=tkey, collision=collision):
         warnings.warn(msg, AccuracyWarning, stacklevel=3)
     t_m = 0.0
     visc = None

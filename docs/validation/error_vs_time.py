@@ -157,14 +157,22 @@ def kept_rows(path: Path, ref: dict, labels) -> list:
     return [{"cpu_model": machine, **r} for r in rows if r["label"] not in labels]
 
 
-def errors(rec, ref) -> dict:
-    """Relative errors of ``rec`` against ``ref`` (module docstring)."""
+def errors(rec, ref, at: str = "ref") -> dict:
+    """Relative errors of ``rec`` against ``ref`` (module docstring); the D_XZ(t) difference is
+    taken at the reference's times (``at="ref"``, the run interpolated) or at the run's
+    (``"run"``, the reference interpolated: for a thinned recorded reference, whose samples
+    would miss the run's largest deviation)."""
     t_ref, d_ref = np.asarray(ref["series"]["t"]), np.asarray(ref["series"]["D_xz"], float)
+    t_run, d_rec = np.asarray(rec["series"]["t"]), np.asarray(rec["series"]["D_xz"], float)
     t_hi = ref["exit_time"] if ref["exit_time"] is not None else t_ref[-1]
-    t_hi = min(t_hi, float(rec["series"]["t"][-1]))
+    t_hi = min(t_hi, float(t_run[-1]))
     m = (t_ref >= 0.0) & (t_ref <= t_hi)
-    d_run = np.interp(t_ref[m], rec["series"]["t"], np.asarray(rec["series"]["D_xz"], float))
-    out = {"dxz": float(np.max(np.abs(d_run - d_ref[m])) / np.max(np.abs(d_ref[m])))}
+    if at == "ref":
+        diff = np.interp(t_ref[m], t_run, d_rec) - d_ref[m]
+    else:
+        k = (t_run >= 0.0) & (t_run <= t_hi)
+        diff = d_rec[k] - np.interp(t_run[k], t_ref, d_ref)
+    out = {"dxz": float(np.max(np.abs(diff)) / np.max(np.abs(d_ref[m])))}
     for k in ("dbar_max", "dmax", "cbar_exit"):
         q, q0 = rec[k], ref[k]
         out[k] = None if q is None or q0 is None else float(abs(q - q0) / abs(q0))
@@ -348,7 +356,8 @@ def main(argv=None):
         rows.append({"cpu_model": cpu_model(),
                      "label": label, "group": group, "value": value, "reference": False,
                      "status": "completed", "nodes_across": rec["nodes_across"], **cost(run, spinups, steps=round(to_ref_end)),
-                     **cpu_time(path), **errors(rec, ref),
+                     **cpu_time(path),
+                     **errors(rec, ref, at="run" if args.ref_recorded else "ref"),
                      **{f"{k}_value": rec[k] for k in ("dbar_max", "dmax", "cbar_exit",
                                                        "exit_time", "dxz_max")}})
     machines = sorted({r["cpu_model"] for r in rows if r.get("cpu_model")})

@@ -168,3 +168,31 @@ def test_late_damage_in_the_spiral_regime_below_the_study_resolution_is_warned()
                   dict(case, nodes_across=b["late_nodes"]),
                   dict(case, damage=False), dict(case, re=40.0, lambda_mu=5.0, pe=20.0)):
         assert late(other) == []
+
+
+def test_bgk_with_late_damage_is_refused_where_it_failed():
+    """The Re 40, Ca 0.2 cell (Re Ca = 8, damage) at 40 across with BGK stopped on the membrane
+    force at t U/l = 1.93 where TRT ran to 3.8 (docs/validation/swapped_solvers.md): refused
+    beyond t_end_bgk up to 40 across, warned above (not measured), accepted with TRT, up to
+    t_end_bgk, at Re Ca = 4 and at eta = 10."""
+    b = MEASURED_BOUNDS
+
+    def bgk(case, collision="bgk"):
+        data = dict(case, flow={"collision": collision})
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            expand_case(data)
+        return [str(w.message) for w in caught if str(w.message).startswith("flow.collision:")]
+
+    with pytest.raises(CaseError) as err:
+        bgk(_late_damage_case(b["bgk_nodes"], 3.8))
+    assert str(err.value).startswith("flow.collision: 'bgk' with damage at Re Ca = 8"), err.value
+    assert "swapped_solvers.md" in str(err.value)
+    assert len(bgk(_late_damage_case(48, 3.8))) == 1
+    for ok in (bgk(_late_damage_case(b["bgk_nodes"], 3.8), collision="trt"),
+               bgk(_late_damage_case(b["bgk_nodes"], b["t_end_bgk"])),
+               bgk(_late_damage_case(b["bgk_nodes"], 3.8, ca=0.1))):
+        assert ok == []
+    eta = _late_damage_case(b["bgk_nodes"], 3.8)
+    eta["case"]["eta"] = b["weber_eta"]
+    assert bgk(eta) == []
