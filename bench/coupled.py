@@ -83,7 +83,9 @@ def scene(resolution: int, steps: int, spinup: int) -> dict:
 
     cs = crossslot(resolution, 1.5, u)
     nx, ny, nz = cs.shape
-    center = [0.5 * cs.m, 0.5 * (ny - 1), 0.5 * (nz - 1) + 0.5]
+    # mid-arm, but clear of the inlet layer by more than the kernel's half-width (2): at 12
+    # across mid-arm is 4.5, and a node within 2 of x = 0 is a cell that has left (on_exit)
+    center = [max(0.5 * cs.m, radius + 3.0), 0.5 * (ny - 1), 0.5 * (nz - 1) + 0.5]
     g_s = nu * u / 0.1  # Ca = mu U / G_s = 0.1
     return {
         "coupling": {"steps": steps, "plots": False},

@@ -137,3 +137,29 @@ def test_restart_after_the_exit_is_bitwise(tmp_path):
     d = read_diagnostics(tmp_path / "full" / "run.h5")
     assert d["membrane.exit_step"][-1] == 1031.0 and d["membrane.exited"][-20:].all()
     assert_same_run(full, rs, tmp_path / "full", tmp_path / "rs")
+
+
+def test_a_cell_that_leaves_at_the_first_step_keeps_its_initial_c_bar():
+    """A raw (non-groups) case whose cell starts within the kernel half-width of the inlet
+    layer is gone at step 0, before any diagnostics row: the transport's c-bar is the initial
+    inside value (0), not a missing attribute (it was, for bench/coupled.py's 12-across scene,
+    whose cell sat at x = 4.5 with radius 3)."""
+    bc = {"x_lo": {"kind": "inflow", "value": 1.0}, "x_hi": {"kind": "inflow", "value": 1.0},
+          "y_lo": {"kind": "zero_flux"}, "y_hi": {"kind": "zero_flux"},
+          "z_lo": {"kind": "outflow"}, "z_hi": {"kind": "outflow"}}
+    data = {"coupling": {"steps": 4, "plots": False},
+            "flow": {"scene": "crossslot", "resolution": 12, "arm_length": 1.5, "u_mean": 0.025,
+                     "tau": 0.5225, "spinup_steps": 2, "check_every": 1000},
+            "membrane": {"law": "skalak", "C": 1.0, "G_s": 0.001875, "diagnostics_every": 1,
+                         "mesh": {"kind": "octahedron", "refinement": 2, "radius": 3.0,
+                                  "center": [4.5, 5.5, 15.0]},  # x from 1.5: within 2 of x = 0
+                         "damage": {"Y_D": 0.02, "Y_C": 2.0, "k_p": 0.02}},
+            "transport": {"diffusivity": 0.01, "boundaries": bc}}
+    case = case_from_dict(data)
+    ps = {r: create(r, case) for r in case.roles}
+    diag = {}
+    for res in run_inprocess(list(ps.values()), case.coupling.steps, "serial"):
+        diag.update({k: np.asarray(v, dtype=float) for k, v in res.diagnostics.items()})
+    assert diag["membrane.exit_step"][0] == 0.0
+    assert np.all(diag["transport.c_inside"] == 0.0)
+    assert not diag["transport.inside_nodes"].any()
