@@ -253,7 +253,8 @@ def plot_fig8(recs, path):
         s = r["series"]
         lab = (f"Re = {r['re']:g}, {r['nodes_across']} across"
                + ("" if r["damage"] else ", no damage"))
-        ls = ("-" if r["nodes_across"] >= 80 else "-.") if r["damage"] else "--"
+        ls = ("-" if r["nodes_across"] >= 80 else "-.") if r["damage"] else \
+            ("--" if r["nodes_across"] >= 80 else ":")
         m = s["t"] >= -0.2
         for k, (key, name) in enumerate((("D_xz", "$D_{XZ}$"), ("d_mean", r"$\bar d$"),
                                          ("c_inside", r"$\bar c$"))):

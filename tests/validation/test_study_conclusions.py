@@ -172,3 +172,22 @@ def test_4_at_the_sweep_resolution():
     visc, inert = run(0.4, 0.0), run(40.0, 0.0)
     assert inert["dbar_max"] > 1.1 * visc["dbar_max"]
     assert inert["cbar_exit"] < 0.9 * visc["cbar_exit"]
+
+
+@pytest.mark.parametrize("nodes", [40, 80])
+def test_fig8_the_damaged_cell_deforms_more_than_the_undamaged_one(nodes):
+    """Fig. 8(a), Re 40, Ca 0.2: D_XZ max of the damaged cell above the reference curve without
+    damage (by more than 2 %; measured 3 % at the study's 80 across, 23 % at 40), and D_XZ(t)
+    not below it from t U/l = 1.5 to the undamaged cell's exit (beyond 1e-3: the two agree
+    to 0.006 before the damage saturates)."""
+    dam = run(40.0, 0.0, nodes=nodes)
+    nod = [r for r in _rows() if float(r["re"]) == 40.0 and r["damage"] == "False"
+           and int(r["nodes_across"]) == nodes]
+    assert nod, f"no recorded no-damage run at Re 40, {nodes} across in {RESULTS}"
+    nod = {k: (float(v) if v not in ("", None) and k not in ("figure", "point", "damage")
+               else v) for k, v in nod[-1].items()}
+    assert dam["dxz_max"] > 1.02 * nod["dxz_max"]
+    a, b = series(dam), series(nod)
+    t = b["t"][(b["t"] >= 1.5) & (b["t"] <= nod["exit_time"])]
+    assert t.size > 10
+    assert np.all(np.interp(t, a["t"], a["D_xz"]) >= np.interp(t, b["t"], b["D_xz"]) - 1e-3)
