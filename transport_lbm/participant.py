@@ -172,8 +172,9 @@ class TransportParticipant(Participant):
             m = self.triangles.shape[0]
             s.set_membrane(np.array(inputs["membrane.positions"]), self.triangles, np.zeros(m),
                            inputs.get("membrane.velocities"))
-            self.gone, self.c_inside = False, None
             s.set_concentration(np.where(s.flags, c.initial_inside, c.initial_outside))
+            # c-bar so far: a cell that leaves before the first diagnostics keeps this one
+            self.gone, self.c_inside = False, s.mean_inside()
         else:
             s.set_concentration(c.initial_outside)
         self.margin = 0
@@ -217,11 +218,7 @@ class TransportParticipant(Participant):
             perm = inputs["membrane.permeability"]
             if not self.gone and np.isinf(perm).all():
                 # P = inf on every triangle: the cell has left (membrane.on_exit = "park"); its
-                # inside becomes outside fluid (refilled from the neighbours) and stays so; its
-                # c-bar is the one of the last membrane seen (the initial one when it left at
-                # once, before any diagnostics)
-                if self.c_inside is None:
-                    self.c_inside = s.mean_inside()
+                # inside becomes outside fluid (refilled from the neighbours) and stays so
                 s.set_membrane(inputs["membrane.positions"], self.triangles[:0], 0.0)
                 self.gone = True
             elif not self.gone:

@@ -39,7 +39,9 @@ Run folders need not outlive the table: ``--ref-recorded POINT`` takes the refer
 study's recorded tables (``docs/paper/results.csv`` and its ``series/POINT.csv``, the series
 thinned to at most about 400 samples by ``docs/paper/study.py``) instead of a run folder, and
 ``--keep-recorded`` keeps the rows of the existing ``--out-json`` whose labels are not given
-again (their errors were computed against the same reference, which is checked).
+again (their errors were computed against the same reference, which is checked). Against
+that thinned series the D_XZ(t) difference is taken at the run's times, the reference
+interpolated (its samples alone would miss the run's largest deviation).
 
 Writes ``docs/validation/error_vs_time.{csv,png}`` and ``bench/results/error_vs_time.json``.
 """
@@ -297,6 +299,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     from bench._stream import cpu_model
 
+    machine = cpu_model()
+
     if args.ref_recorded and not args.keep_recorded:
         p.error("--ref-recorded needs --keep-recorded (the reference's cost is a kept row)")
     if not args.runs and not args.keep_recorded:
@@ -326,7 +330,7 @@ def main(argv=None):
             ref_cost.update(spinup_s=seg["spinup_s"], step_s=seg["step_s"],
                             cost_s=seg["spinup_s"] + ref_cost["steps"] * seg["step_s"])
         rows = [r for r in rows if not r["reference"]]
-        rows.insert(0, {"cpu_model": cpu_model(),
+        rows.insert(0, {"cpu_model": machine,
                         "label": f"nodes_across:{ref['nodes_across']}", "group": "nodes_across",
                         "value": str(ref["nodes_across"]), "reference": True,
                         "status": "completed", "nodes_across": ref["nodes_across"], **ref_cost,
@@ -341,7 +345,7 @@ def main(argv=None):
         if summ.get("status") == "failed":
             lat = json.loads((run / "case.resolved.json").read_text())["extra"]["case"]["lattice"]
             step = _failed_step(summ.get("error", ""))
-            rows.append({"cpu_model": cpu_model(),
+            rows.append({"cpu_model": machine,
                          "label": label, "group": group, "value": value, "reference": False,
                          "nodes_across": lat["nodes_across"], "cost_s": None,
                          "status": "unstable", "failed_role": summ.get("failed_role"),
@@ -353,7 +357,7 @@ def main(argv=None):
         to_ref_end = rec["t0_step"] + ref["t_end"] * rec["steps_per_t"]
         if rec["status"] != "completed":
             raise SystemExit(f"{path}: the run's status is {rec['status']!r}, not completed")
-        rows.append({"cpu_model": cpu_model(),
+        rows.append({"cpu_model": machine,
                      "label": label, "group": group, "value": value, "reference": False,
                      "status": "completed", "nodes_across": rec["nodes_across"], **cost(run, spinups, steps=round(to_ref_end)),
                      **cpu_time(path),
@@ -361,7 +365,7 @@ def main(argv=None):
                      **{f"{k}_value": rec[k] for k in ("dbar_max", "dmax", "cbar_exit",
                                                        "exit_time", "dxz_max")}})
     machines = sorted({r["cpu_model"] for r in rows if r.get("cpu_model")})
-    result = {"cpu_model": cpu_model(), "cpu_models_of_rows": machines,
+    result = {"cpu_model": machine, "cpu_models_of_rows": machines,
               "reference": args.ref_recorded or str(Path(args.ref).name),
               "reference_nodes_across": ref["nodes_across"],
               "definitions": __doc__.split("\n\n")[2].strip(),
