@@ -85,20 +85,14 @@ def copy_entries(F2, slot, src, dst):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _bouzidi_link(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc, n):
-    """One wall link ``n`` of :func:`bouzidi_fill` (shared by the serial and parallel loops)."""
-    i = dirs[n]
-    ib = opp[i]
+def _bouzidi_link(F2, odd_next, i, ib, x, s, xm, bo, be, ca, cb, cc):
+    """One wall link of :func:`bouzidi_fill` (shared by the serial and parallel loops), given
+    its entries and coefficients as scalars: an inlined helper that takes the eleven link
+    arrays costs 15x more in a serial loop (their reference counts, per link), not in prange."""
     if odd_next:
-        a = F2[ib, px[n]]
-        b = F2[ib, pbo[n]]
-        c = F2[i, px[n]]
-        F2[i, ps[n]] = ca[n] * a + cb[n] * b + cc[n] * c
+        F2[i, s] = ca * F2[ib, x] + cb * F2[ib, bo] + cc * F2[i, x]
     else:
-        a = F2[i, ps[n]]
-        b = F2[i, pbe[n]]
-        c = F2[ib, pxm[n]]
-        F2[ib, px[n]] = ca[n] * a + cb[n] * b + cc[n] * c
+        F2[ib, x] = ca * F2[i, s] + cb * F2[i, be] + cc * F2[ib, xm]
 
 
 @njit(cache=True, nogil=True)
@@ -123,19 +117,25 @@ def bouzidi_fill(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc):
     value goes to slot ibar at x where the even step reads it.
     """
     for n in range(dirs.shape[0]):
-        _bouzidi_link(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc, n)
+        i = dirs[n]
+        _bouzidi_link(F2, odd_next, i, opp[i], px[n], ps[n], pxm[n], pbo[n], pbe[n], ca[n], cb[n],
+                      cc[n])
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def bouzidi_fill_par(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc):
     """Parallel twin of :func:`bouzidi_fill` (every link writes its own target)."""
     for n in prange(dirs.shape[0]):
-        _bouzidi_link(F2, odd_next, dirs, opp, px, ps, pxm, pbo, pbe, ca, cb, cc, n)
+        i = dirs[n]
+        _bouzidi_link(F2, odd_next, i, opp[i], px[n], ps[n], pxm[n], pbo[n], pbe[n], ca[n], cb[n],
+                      cc[n])
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _nee_node(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode, n):
-    """One face node ``n`` of :func:`nee_fill` (shared by the serial and parallel loops)."""
+def _nee_node(F2, odd_next, b, f, ff, R, Rff, T, ub, rhob_n, mode_n, n):
+    """One face node ``n`` of :func:`nee_fill` (shared by the serial and parallel loops): its
+    entries ``b, f, ff``, ``rhob_n`` and ``mode_n`` as scalars (fewer arrays into an inlined
+    helper: 1.35x faster in the serial loop, see :func:`_bouzidi_link`)."""
     c, w, opp = _C, _W, _OPP
     Q = 19
     rf = 0.0
@@ -143,24 +143,24 @@ def _nee_node(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode, n):
     jy = 0.0
     jz = 0.0
     for i in range(Q):
-        v = F2[opp[i], pf[n]] if odd_next else F2[i, R[n, i]]
+        v = F2[opp[i], f] if odd_next else F2[i, R[n, i]]
         rf += v
         jx += v * c[i, 0]
         jy += v * c[i, 1]
         jz += v * c[i, 2]
     rff = 0.0
     for i in range(Q):
-        rff += F2[opp[i], pff[n]] if odd_next else F2[i, Rff[n, i]]
+        rff += F2[opp[i], ff] if odd_next else F2[i, Rff[n, i]]
     ufx, ufy, ufz = jx / rf, jy / rf, jz / rf
-    if mode[n] == 0:
+    if mode_n == 0:
         rb = 2.0 * rf - rff
         ubx, uby, ubz = ub[n, 0], ub[n, 1], ub[n, 2]
-    elif mode[n] == 3:
+    elif mode_n == 3:
         rb = 2.0 * rf - rff
-        sc = rhob[n] / rb
+        sc = rhob_n / rb
         ubx, uby, ubz = sc * ub[n, 0], sc * ub[n, 1], sc * ub[n, 2]
-    elif mode[n] == 1:
-        rb = rhob[n]
+    elif mode_n == 1:
+        rb = rhob_n
         ubx, uby, ubz = ufx, ufy, ufz
     else:
         rb = rf
@@ -172,10 +172,10 @@ def _nee_node(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode, n):
         cub = 3.0 * (c[i, 0] * ubx + c[i, 1] * uby + c[i, 2] * ubz)
         eb = w[i] * rb * (1.0 + cub + 0.5 * cub * cub - usb)
         ef = w[i] * rf * (1.0 + cuf + 0.5 * cuf * cuf - usf)
-        v = F2[opp[i], pf[n]] if odd_next else F2[i, R[n, i]]
+        v = F2[opp[i], f] if odd_next else F2[i, R[n, i]]
         val = eb + v - ef
         if odd_next:
-            F2[opp[i], pb[n]] = val
+            F2[opp[i], b] = val
         else:
             F2[i, T[n, i]] = val
 
@@ -202,11 +202,11 @@ def nee_fill(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode):
     False: read slot i at R[n, i] (= f + c_i) (and Rff for ff), write slot i at T[n, i] (= b + c_i).
     """
     for n in range(pb.shape[0]):
-        _nee_node(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode, n)
+        _nee_node(F2, odd_next, pb[n], pf[n], pff[n], R, Rff, T, ub, rhob[n], mode[n], n)
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def nee_fill_par(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode):
     """Parallel twin of :func:`nee_fill` (every face node writes its own targets)."""
     for n in prange(pb.shape[0]):
-        _nee_node(F2, odd_next, pb, pf, pff, R, Rff, T, ub, rhob, mode, n)
+        _nee_node(F2, odd_next, pb[n], pf[n], pff[n], R, Rff, T, ub, rhob[n], mode[n], n)
