@@ -191,7 +191,11 @@ def sweep_points(root):
 def figure_of(sweep: str, rec: dict) -> str:
     """The first of the study's figures a run belongs to (the sweep files' naming): the Ca sweeps
     8 (Ca = 0.2) and 13, the eta sweeps 14 at Re 0.4 and 40 and 15 at Re 80 (they also make
-    Figs. 16-18), the design map's sweeps ``map``."""
+    Figs. 16-18), the design map's sweeps ``map``. A sweep at another resolution than the
+    sweep file it repeats carries ``_n<nodes across>`` after its name (``re40_eta_n80``)."""
+    head, _, tail = sweep.rpartition("_n")
+    if head and tail.isdigit():
+        sweep = head
     if sweep.endswith("_ca") or sweep.endswith("_nodamage"):
         return "8" if rec["ca"] == 0.2 else "13"
     if sweep.endswith("_eta"):
@@ -312,26 +316,31 @@ def _plt():
     return plt
 
 
-def plot_regimes(recs, eta, path, title):
+def plot_regimes(recs, eta, path, title, fine=()):
     """Figs. 16/17: a3/2a, d-bar and c-bar against t U/l for each Re at one eta; c-bar up to
     ``C_AFTER_EXIT`` past the exit (further on, as the cell nears the outlet plane, it rises
-    steeply: docs/paper/README.md)."""
+    steeply: docs/paper/README.md). ``fine``: runs at a finer resolution, drawn solid in their
+    Re's colour, ``recs`` then dashed."""
     plt = _plt()
     fig, ax = plt.subplots(1, 3, figsize=(12, 3.6))
-    for r in sorted(recs, key=lambda r: r["re"]):
+    colours = {re_: f"C{k}" for k, re_ in enumerate(sorted({r["re"] for r in (*recs, *fine)}))}
+    runs = [(r, "--" if fine else "-") for r in sorted(recs, key=lambda r: r["re"])]
+    runs += [(r, "-") for r in sorted(fine, key=lambda r: r["re"])]
+    for r, style in runs:
         s = r.get("series")
         if s is None or "height" not in s:
             continue
         m = s["t"] >= -0.2
+        label = f"Re = {r['re']:g}" + (f", {r['nodes_across']} across" if fine else "")
         for k, key in enumerate(("height", "d_mean", "c_inside")):
             mk = m.copy()
             if key == "c_inside" and r["exit_time"] is not None:
                 mk &= s["t"] <= r["exit_time"] + C_AFTER_EXIT
-            line, = ax[k].plot(s["t"][mk], np.asarray(s[key])[mk], "-",
-                               label=f"Re = {r['re']:g}")
+            ax[k].plot(s["t"][mk], np.asarray(s[key])[mk], style, color=colours[r["re"]],
+                       label=label)
             if r["exit_time"] is not None:
                 ax[k].plot([r["exit_time"]], [np.interp(r["exit_time"], s["t"], s[key])], "o",
-                           mfc="none", color=line.get_color())
+                           mfc="none", color=colours[r["re"]])
     for a, lab, name in zip(ax, "abc", ("$a_3 / 2a$", r"$\bar d$", r"$\bar c$")):
         a.set_title(f"({lab})", loc="left")
         a.set_xlabel("$t U / l$")
@@ -543,10 +552,15 @@ def write_figures(recs, here):
         tables["eta"] = markdown_table(sorted(visc, key=lambda r: (r["re"], r["eta"])))
     for fig, eta in (("16", 10.0), ("17", 40.0)):
         rr = [r for r in visc if r["eta"] == eta]
+        ff = [r for r in fine if r["eta"] == eta]
         if len(rr) > 1:
+            res = "40 nodes across 2l" + (
+                f" (dashed) and {', '.join(sorted({str(r['nodes_across']) for r in ff}))} "
+                "(solid)" if ff else "")
             plot_regimes(rr, eta, here / f"fig{fig}.png",
-                         f"Fig. {fig}: the three regimes, Ca = 0.2, 40 nodes across 2l")
-            write_table(here / f"fig{fig}.csv", sorted(rr, key=lambda r: r["re"]), COLUMNS)
+                         f"Fig. {fig}: the three regimes, Ca = 0.2, {res}", fine=ff)
+            write_table(here / f"fig{fig}.csv",
+                        sorted(rr + ff, key=lambda r: (r["nodes_across"], r["re"])), COLUMNS)
     if len({r["eta"] for r in visc}) > 1:
         plot_fig18(visc, here / "fig18.png", "Fig. 18: Ca = 0.2, 40 nodes across 2l", extra=fine)
         write_table(here / "fig18.csv", sorted(visc, key=lambda r: (r["re"], r["eta"])), COLUMNS)

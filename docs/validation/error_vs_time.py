@@ -8,8 +8,10 @@ Each run is given as ``GROUP:VALUE=DIR``: ``GROUP`` is the choice varied (``node
 for the resolution curve, otherwise a case key such as ``flow.precision``), ``VALUE`` its
 value (``@N`` names the nodes across of a one-factor change) and ``DIR`` a finished run
 folder, or a sweep folder holding one point. Every run is the same case (the study's Re = 40,
-Ca = 0.2 cell, ``cases/paper/re40.toml`` with ``case.t_end`` given) with one choice changed,
-and is compared with the reference run ``--ref`` (the finest resolution affordable):
+Ca = 0.2 cell, ``cases/paper/re40.toml`` with ``case.t_end`` given; or its Re = 0.4 cell,
+``cases/paper/study/re0.4_resolution.toml``, written to ``--out-json`` and ``--out-csv/png``
+of their own) with one choice changed, and is compared with the reference run ``--ref`` (the
+finest resolution affordable):
 
 * ``dxz``: ``max |D_XZ(t) - D_XZ,ref(t)| / max D_XZ,ref`` over ``0 <= t U/l <= t_exit,ref``
   (the cross-slot window; the run's series interpolated to the reference's times);
@@ -223,7 +225,7 @@ def presets(rows, output) -> dict:
     return out
 
 
-def plot(rows, path):
+def plot(rows, path, title="Re 40, Ca 0.2"):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -263,7 +265,7 @@ def plot(rows, path):
         ax.set_ylabel(f"relative error of {names[k]}")
         ax.set_title(names[k], fontsize=9)
     axes[0].legend(fontsize=6)
-    fig.suptitle("Re 40, Ca 0.2 cross-slot: error against the finest run, and its cost "
+    fig.suptitle(f"{title} cross-slot: error against the finest run, and its cost "
                  "(dotted: 1, 5, 10 %)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -387,7 +389,7 @@ def main(argv=None):
         for r in rows:
             w.writerow({k: (f"{r[k]:.4g}" if isinstance(r.get(k), float) else r.get(k, ""))
                         for k in cols})
-    plot(rows, args.out_png)
+    plot(rows, args.out_png, title=f"Re {ref['re']:g}, Ca {ref['ca']:g}")
     for k in OUTPUTS:
         print(k, json.dumps(result["outputs"][k]))
     return result

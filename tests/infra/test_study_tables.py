@@ -132,7 +132,12 @@ def test_turn_about_the_outlet_axis():
                                                ("re0.4_ca", 0.4, 0.1, "13"),
                                                ("re40_eta", 40.0, 0.2, "14"),
                                                ("re80_eta", 80.0, 0.2, "15"),
-                                               ("design_map_viscous", 4.0, 0.1, "map")])
+                                               ("design_map_viscous", 4.0, 0.1, "map"),
+                                               ("re40_eta_n80", 40.0, 0.2, "14"),
+                                               ("re80_eta_n80", 80.0, 0.2, "15"),
+                                               ("re0.4_nodamage", 0.4, 0.2, "8"),
+                                               ("re40_nodamage_n80", 40.0, 0.2, "8"),
+                                               ("design_map_n80", 80.0, 0.1, "map")])
 def test_figure_of_sweep(sweep, re, ca, fig):
     assert _study().figure_of(sweep, {"re": re, "ca": ca}) == fig
 
