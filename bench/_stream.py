@@ -178,33 +178,44 @@ class Pattern:
     per node), ``copy19`` a D3Q19 two-buffer kernel (19 planes read, 19 others written with
     ordinary stores: 3 x 19 x itemsize B counting write-allocate), ``pull7`` the D3Q7 two-buffer
     step (7 + 4 planes read, 7 written: 25 x itemsize B), ``pull7_mask`` the same plus a uint8
-    mask (the hybrid kernel). :meth:`mlups` times one pass with the calling thread's numba
-    thread count."""
+    mask (the hybrid kernel). :meth:`mlups` times ``passes`` passes in a row with the calling
+    thread's numba thread count, the two-buffer patterns swapping their read and written planes
+    after each pass as a two-buffer step does: a kernel timed over ``steps`` steps of a working
+    set that fits in the last-level cache finds it there from its second step on, and so must
+    its ceiling (one pass after other kernels have evicted the planes reads them from memory:
+    a ceiling below the kernels it bounds)."""
 
     def __init__(self, name, m, dtype):
         item = np.dtype(dtype).itemsize
         self.name, self.m = name, m
         if name == "inplace19":
-            a = planes(19, m, dtype)
-            self._fn, self.bytes_per_node = (lambda: _inplace19(*a, 1.0)), 2 * 19 * item
+            kernel, a = _inplace19, planes(19, m, dtype)
+            self.args = [(*a, 1.0)]
+            self.bytes_per_node = 2 * 19 * item
         elif name == "copy19":
-            a = planes(38, m, dtype)
-            self._fn, self.bytes_per_node = (lambda: _copy19(*a, 1.0)), 3 * 19 * item
-        elif name == "pull7":
+            kernel, a = _copy19, planes(38, m, dtype)
+            self.args = [(*a, 1.0), (*a[19:], *a[:19], 1.0)]
+            self.bytes_per_node = 3 * 19 * item
+        elif name in ("pull7", "pull7_mask"):
             a = planes(18, m, dtype)
-            self._fn, self.bytes_per_node = (lambda: _pull7(*a, 0.0)), 25 * item
-        elif name == "pull7_mask":
-            a = planes(18, m, dtype)
-            mask = np.ones(m, np.uint8)
-            self._fn, self.bytes_per_node = (lambda: _pull7_mask(*a, mask, 0.0)), 25 * item + 1
+            f, g, rest = a[:7], a[7:14], a[14:]
+            tail = (np.ones(m, np.uint8), 0.0) if name == "pull7_mask" else (0.0,)
+            kernel = _pull7_mask if name == "pull7_mask" else _pull7
+            self.args = [(*f, *g, *rest, *tail), (*g, *f, *rest, *tail)]
+            self.bytes_per_node = 25 * item + (name == "pull7_mask")
         else:
             raise ValueError(name)
-        self._fn()
+        self._kernel = kernel
+        for args in self.args:
+            kernel(*args)
 
-    def mlups(self):
+    def mlups(self, passes=1):
+        """MLUPS of ``passes`` passes in a row (node updates over their total time)."""
+        kernel, args, n = self._kernel, self.args, len(self.args)
         t0 = time.perf_counter()
-        self._fn()
-        return self.m / (time.perf_counter() - t0) / 1e6
+        for q in range(passes):
+            kernel(*args[q % n])
+        return passes * self.m / (time.perf_counter() - t0) / 1e6
 
 
 def pattern_ceilings(m, threads, repeats, dtype, patterns=("inplace19", "copy19")):
@@ -248,10 +259,39 @@ def cpu_model():
         return platform.processor()
 
 
+def busy_cores(seconds=1.0):
+    """Cores that other processes kept busy over ``seconds`` (``/proc/stat``; the caller sleeps
+    meanwhile), None where it cannot be read. Unlike the load average, which trails by
+    minutes (a run that ended a minute ago still counts in it), this is the load at the call."""
+    def read():
+        with open("/proc/stat") as fh:
+            v = [int(x) for x in fh.readline().split()[1:9]]
+        return sum(v), v[3] + v[4]  # all jiffies; idle + iowait
+
+    try:
+        t0, i0 = read()
+        time.sleep(seconds)
+        t1, i1 = read()
+    except (OSError, ValueError):
+        return None
+    total = t1 - t0
+    return (os.cpu_count() or 1) * (1.0 - (i1 - i0) / total) if total > 0 else None
+
+
+def load_note(info, limit=0.25):
+    """The note a result file carries when other processes kept more than ``limit`` cores busy
+    at the start (``info["busy_cores"]``, :func:`machine`), else None."""
+    busy = info.get("busy_cores")
+    if busy is None or busy <= limit:
+        return None
+    return (f"measured while other processes kept {busy:.1f} of {info['cpus']} cores busy at "
+            "the start: re-measure on a quiet machine before quoting absolute figures")
+
+
 def machine():
     """What the figures were measured on: CPU model, family/model/stepping, vector extensions,
-    last-level cache, cores, numba's thread count, and the load average at the call (the machine
-    may be shared: a load above the core count means the figures are to be re-measured)."""
+    last-level cache, cores, numba's thread count, the load average at the call and the cores
+    other processes kept busy just before it (:func:`busy_cores`; the machine may be shared)."""
     info = {"cpu_model": cpu_model(), "cpus": os.cpu_count(), "platform": platform.platform(),
             "numba": numba.__version__, "numba_threads": numba.config.NUMBA_NUM_THREADS,
             "numpy": np.__version__}
@@ -283,6 +323,7 @@ def machine():
     except OSError:
         pass
     info["load_average"] = list(os.getloadavg())
+    info["busy_cores"] = busy_cores()
     return info
 
 

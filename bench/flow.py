@@ -13,9 +13,11 @@ shared/reference/PEERS.md: a periodic box of the same size, kernel only) are tim
 ratio ``speedup_vs_lbmpy`` is the median of the per-round ratios.
 
 Ceilings (bench/_stream.py, same thread count and dtype, the best of the measurements before
-and after the kernels, arrays far beyond the last-level cache), each the larger of a one-array
+and after the kernels, planes of 2 Mi nodes), each the larger of a one-array
 STREAM estimate and a pattern kernel with the same 19 plane streams and trivial arithmetic (the
-latter also timed once in every round of every configuration, over as many nodes):
+latter also timed in every round of every configuration over as many nodes and as many passes
+in a row as the kernels' steps, the two-buffer pattern swapping its planes like a step: a working
+set that fits in the last-level cache is then in it for kernel and ceiling alike):
 
 * ours, the AA kernel (the populations updated in place, no write-allocate):
   ``limit_inplace_mlups = max(in-place GB/s / (19 * 2 * itemsize), inplace19 MLUPS)``
@@ -50,7 +52,7 @@ sys.path.insert(0, str(ROOT))
 import flow_lbm.solver as _flow_solver  # noqa: E402
 from flow_lbm.geometry import duct, square_duct_flow_rate  # noqa: E402
 from flow_lbm.solver import FlowSolver  # noqa: E402
-from _stream import (Pattern, ThreadProbe, bandwidth, best_of, geomean, machine, pattern_ceilings,  # noqa: E402,F401
+from _stream import (Pattern, ThreadProbe, bandwidth, best_of, geomean, load_note, machine, pattern_ceilings,  # noqa: E402,F401
                      times)
 
 RESULTS = ROOT / "bench" / "results"
@@ -145,8 +147,9 @@ def have_lbmpy():
 # ----------------------------------------------------------------------------- one configuration
 def measure(case, shape, dtype, threads, collision, steps, repeats, with_lbmpy):
     """Our step and lbmpy's, interleaved, for one configuration: medians, bests, per-round ratio;
-    each round also times one pass of the in-place and two-buffer 19-plane patterns over as many
-    nodes (so that load on a shared machine hits the kernels and their ceilings alike)."""
+    each round also times ``steps`` passes of the in-place and two-buffer 19-plane patterns over
+    as many nodes (so that load on a shared machine, and the last-level cache, hit the kernels and
+    their ceilings alike)."""
     numba.set_num_threads(threads)
     s = our_solver(case, shape, dtype, threads, collision)
     nodes = s.lattice_updates_per_step
@@ -168,7 +171,7 @@ def measure(case, shape, dtype, threads, collision, steps, repeats, with_lbmpy):
             lb_step(steps)
             t_lb.append(time.perf_counter() - t0)
         for p in pats:
-            pat_mlups[p.name].append(p.mlups())
+            pat_mlups[p.name].append(p.mlups(steps))
     ran = PROBE.take() or [numba.get_num_threads()]
     s.check_finite()
     del s, pats
@@ -259,7 +262,7 @@ def main(argv=None):
            "load_average_start": info["load_average"]}
     print(f"cpu {info['cpu_model']} ({info['cpus']} cpus), load average {info['load_average']}")
     # 1. bandwidth, before the kernels (and again after them: the ceiling is the best of both)
-    nbw = 2**20 if quick else 2**25  # full: 256 MiB per array, far beyond the last-level cache
+    nbw = 2**20 if quick else 2**25  # full: 256 MiB per array (3 of them for the triad)
     npl = 2**14 if quick else 2**21  # full: 19 planes of 2 Mi nodes, 304 MiB in float64
     dtypes = (np.float64, np.float32)
 
@@ -350,10 +353,9 @@ def main(argv=None):
         write_duct_error(rows, suffix)
 
     out["load_average_end"] = list(os.getloadavg())
-    # the end figure includes this benchmark's own threads: the start one tells of other load
-    if out["load_average_start"][0] > 1.5:
-        out["note"] = ("measured on a loaded machine (load average above 1.5 on 2 cores at the start): "
-                       "re-measure on a quiet machine before quoting absolute figures")
+    note = load_note(info)
+    if note:
+        out["note"] = note
     json_path = RESULTS / f"flow{suffix}.json"
     json_path.write_text(json.dumps(out, indent=2))
     print(f"inplace_fraction geomean {out['inplace_fraction_geomean']:.3f} worst {out['inplace_fraction_worst']:.3f}"

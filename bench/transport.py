@@ -14,8 +14,9 @@ thread count and dtype, before and after the step rows (the best of both): the l
 STREAM-like triad ``a = b + s c`` over 256 MiB arrays, whose rate counts 4 streams (the
 write-allocate read included: numba emits ordinary stores), divided by the bytes below, and a
 pattern kernel with the step's own streams (7 + 4 planes read, 7 written, + the mask for the
-hybrid) and trivial arithmetic over planes of the box's size (also timed once in every round of
-every row). The D3Q7 two-buffer pull step moves per node 7 reads + 7 writes
+hybrid) and trivial arithmetic over planes of the box's size (also timed in every round of
+every row, as many passes in a row as the step's steps, swapping its planes like the step: a
+working set that fits in the last-level cache is then in it for kernel and ceiling alike). The D3Q7 two-buffer pull step moves per node 7 reads + 7 writes
 (+ 7 write-allocate reads) of populations plus 3 velocity components and 1 relaxation time:
 ``(21 + 4) * itemsize`` bytes (200 B in float64) for BGK. The hybrid kernel (the default) pulls
 c(t+1) one x-slice ahead in the same pass (a per-thread ring buffer in cache) and takes c(t) from
@@ -51,7 +52,7 @@ sys.path.insert(0, str(ROOT))
 import transport_lbm.solver as _transport_solver  # noqa: E402
 from transport_lbm.meshes import octasphere  # noqa: E402
 from transport_lbm.solver import TransportSolver  # noqa: E402
-from _stream import (Pattern, ThreadProbe, bandwidth, best_of, geomean, machine, pattern_ceilings,  # noqa: E402
+from _stream import (Pattern, ThreadProbe, bandwidth, best_of, geomean, load_note, machine, pattern_ceilings,  # noqa: E402
                      times)
 
 PROBE = ThreadProbe(_transport_solver)
@@ -63,8 +64,8 @@ def _median_time(fn, repeats):
 
 def step_row(shape, collision, dtype, threads, steps, repeats):
     """Median and best MLUPS of ``step(steps)`` with ``threads`` threads, the thread count the
-    step ran with, and the best MLUPS of the step's own access pattern timed once per round
-    (load on a shared machine hits both alike)."""
+    step ran with, and the best MLUPS of the step's own access pattern timed over ``steps``
+    passes once per round (load on a shared machine, and the last-level cache, hit both alike)."""
     numba.set_num_threads(threads)
     s = TransportSolver(shape, 0.05, collision=collision, dtype=dtype, check_interval=0,
                         threads=threads)
@@ -80,7 +81,7 @@ def step_row(shape, collision, dtype, threads, steps, repeats):
         t0 = time.perf_counter()
         s.step(steps)
         ts.append(time.perf_counter() - t0)
-        pm.append(pat.mlups())
+        pm.append(pat.mlups(steps))
     ran = PROBE.take()
     del pat
     nodes = int(np.prod(shape)) * steps
@@ -279,10 +280,9 @@ def main(argv=None):
 
 def finish(res, quick, suffix):
     res["load_average_end"] = list(os.getloadavg())
-    # the end figure includes this benchmark's own threads: the start one tells of other load
-    if res["load_average_start"][0] > 1.5:
-        res["note"] = ("measured on a loaded machine (load average above 1.5 on 2 cores at the start): "
-                       "re-measure on a quiet machine before quoting absolute figures")
+    note = load_note(res["machine"])
+    if note:
+        res["note"] = note
     out = ROOT / "bench" / "results" / f"transport{suffix}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2))

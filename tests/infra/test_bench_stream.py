@@ -4,6 +4,7 @@ for, and the headline mean is a geometric mean."""
 
 import importlib.util
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -59,7 +60,16 @@ def test_pattern_bytes_and_planes(stream):
                               ("pull7", np.float64, 200), ("pull7_mask", np.float32, 101)):
         p = stream.Pattern(name, m, dtype)
         assert p.bytes_per_node == want
-        assert p.mlups() > 0
+        assert p.mlups() > 0 and p.mlups(3) > 0
+        # the two-buffer patterns swap read and written planes between passes, as the steps do
+        # (a working set in the last-level cache then stays there for pattern and kernel alike)
+        if name == "inplace19":
+            assert len(p.args) == 1
+        else:
+            n_read = 19 if name == "copy19" else 7
+            first, second = p.args
+            assert all(x is y for x, y in zip(second[:n_read], first[n_read:2 * n_read]))
+            assert all(x is y for x, y in zip(second[n_read:2 * n_read], first[:n_read]))
     pl = stream.planes(19, 4096, np.float64)
     starts = sorted(a.ctypes.data % 4096 for a in pl)
     assert len(set(starts)) == 19  # staggered: not all on the same cache sets
@@ -82,3 +92,31 @@ def test_machine_records_cpu_model(stream):
     info = stream.machine()
     assert isinstance(info["cpu_model"], str) and info["cpu_model"]
     assert len(info["load_average"]) == 3
+
+
+def test_busy_cores_sees_a_spinning_thread_and_the_note_follows(stream):
+    # the load average trails by minutes; busy_cores is the load over its own window: a thread
+    # spinning through it keeps one core busy (other load on the machine only adds to that)
+    import threading
+    import time
+
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            pass
+
+    t = threading.Thread(target=spin)
+    t.start()
+    try:
+        time.sleep(0.05)
+        busy = stream.busy_cores(0.5)
+    finally:
+        stop.set()
+        t.join()
+    if busy is None:
+        pytest.skip("no /proc/stat")
+    assert 0.7 <= busy <= (os.cpu_count() or 1) + 1e-9
+    assert stream.load_note({"busy_cores": 0.1, "cpus": 2}) is None
+    assert stream.load_note({"busy_cores": None, "cpus": 2}) is None
+    assert "1.2 of 2 cores busy" in stream.load_note({"busy_cores": 1.2, "cpus": 2})
