@@ -20,7 +20,7 @@ from typing import Optional
 from runtime.caseio import load_case, require
 from transport_lbm.boundaries import FACE_KINDS
 from transport_lbm.collision import COLLISIONS
-from transport_lbm.membrane_bc import MEMBRANE_SCHEMES
+from transport_lbm.membrane_bc import MEMBRANE_SCHEMES, REFILLS
 from transport_lbm.walls import crossslot_solid, duct_solid
 
 __all__ = ["Face", "Boundaries", "Lattice", "Transport", "Initial", "Velocity", "Membrane", "Run",
@@ -110,6 +110,9 @@ class Transport:
         ``link_flux`` (default: the conservative link-flux bounce-back) or ``gradient``
         (Zhang & Misbah's midpoint-gradient reconstruction, not conservative); see
         transport_lbm.membrane_bc and docs/transport_membrane_bc.md.
+    membrane_refill : str
+        ``linear`` (default) or ``nearest``: how a node the moving membrane passes over is
+        refilled from its new side (transport_lbm.membrane_bc.refill_flipped).
     reservoir : float, optional
         Hold the outside of the membrane at this concentration (well-mixed bath).
     boundaries : Boundaries
@@ -121,6 +124,7 @@ class Transport:
     collision: str = "hybrid"
     beta: float = 0.95
     membrane_scheme: str = "link_flux"
+    membrane_refill: str = "linear"
     reservoir: Optional[float] = None
     boundaries: Boundaries = field(default_factory=Boundaries)
 
@@ -132,6 +136,8 @@ class Transport:
         require(0.0 <= self.beta <= 1.0, "beta", f"must lie in [0, 1], got {self.beta}")
         require(self.membrane_scheme in MEMBRANE_SCHEMES, "membrane_scheme",
                 f"{self.membrane_scheme!r} is not one of {sorted(MEMBRANE_SCHEMES)}")
+        require(self.membrane_refill in REFILLS, "membrane_refill",
+                f"{self.membrane_refill!r} is not one of {', '.join(REFILLS)}")
 
 
 @dataclass(frozen=True)

@@ -56,7 +56,7 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
-__all__ = ["link_coefficients", "link_wall_velocity", "apply_link_flux", "apply_gradient", "refill_flipped",
+__all__ = ["link_coefficients", "link_wall_velocity", "apply_link_flux", "apply_gradient", "refill_flipped", "REFILLS",
            "MembraneScheme", "MEMBRANE_SCHEMES"]
 
 _C = np.array([[0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
@@ -175,15 +175,26 @@ def _usable(changed, new_flags, side, a, b, c):
     return new_flags[a, b, c] == side and not changed[a, b, c]
 
 
+#: How :func:`refill_flipped` estimates a flipped node's concentration from its new side.
+REFILLS = ("linear", "nearest")
+
+
 @njit(cache=True, nogil=True)
-def refill_flipped(planes, flipped, changed, new_flags, ux, uy, uz):
+def refill_flipped(planes, flipped, changed, new_flags, ux, uy, uz, linear=True):
     """Give nodes that changed side the equilibrium ``g_i = w_i c (1 + 4 c_i . u)`` at a
     concentration interpolated from their new side.
 
     For every lattice direction ``p`` whose neighbour ``x + c_p`` is on the new side and did not
-    change side, the estimate is the linear extrapolation ``2 c(x + c_p) - c(x + 2 c_p)`` when
-    ``x + 2 c_p`` qualifies too, else ``c(x + c_p)``; ``c`` is the mean of the estimates (the node's
-    own value if it has no such neighbour).
+    change side, the estimate is (``linear``) the linear extrapolation
+    ``2 c(x + c_p) - c(x + 2 c_p)`` when ``x + 2 c_p`` qualifies too, else (and always with
+    ``linear`` False, the ``"nearest"`` refill) ``c(x + c_p)``; ``c`` is the mean of the
+    estimates (the node's own value if it has no such neighbour). The linear estimate is
+    second order but makes new extrema: where the solute that entered through the membrane
+    piles up in a layer against it, each refill at the front of a moving cell extrapolates
+    beyond the layer's peak, and a cell that travels far at a high ``U/D`` gains solute that
+    never crossed the membrane, exponentially at 32 across in the cross-slot
+    (docs/transport_membrane_bc.md, "Moving membrane over long distances"). The nearest
+    estimate is first order and bounded by its neighbours' values.
 
     Parameters
     ----------
@@ -197,6 +208,9 @@ def refill_flipped(planes, flipped, changed, new_flags, ux, uy, uz):
         Flags after the move.
     ux, uy, uz : ndarray (nx, ny, nz)
         Velocity.
+    linear : bool
+        Linear extrapolation (the ``"linear"`` refill) or the neighbours' values
+        (``"nearest"``).
     """
     cs = np.empty(flipped.shape[0])
     for r in range(flipped.shape[0]):
@@ -213,7 +227,7 @@ def refill_flipped(planes, flipped, changed, new_flags, ux, uy, uz):
             if not _usable(changed, new_flags, side, a, b, c):
                 continue
             v = _node_c(planes, a, b, c)
-            if _usable(changed, new_flags, side, a + _C[p, 0], b + _C[p, 1], c + _C[p, 2]):
+            if linear and _usable(changed, new_flags, side, a + _C[p, 0], b + _C[p, 1], c + _C[p, 2]):
                 v = 2.0 * v - _node_c(planes, a + _C[p, 0], b + _C[p, 1], c + _C[p, 2])
             total += v
             cnt += 1

@@ -23,7 +23,10 @@ transport writes no interface field.
 
 Diagnostics: ``c_inside`` (volume-averaged concentration inside the membrane, c-bar),
 ``solute_inside``, ``total_solute``, ``membrane_flux`` (solute moved inwards in the step),
-``window_nodes`` (the fluid nodes computed, with ``transport.window``); with
+``membrane_inflow_total`` (its sum over every step), ``uptake_balance`` (the solute gained
+inside over that sum: 1 when solute enters only through the membrane, also in the summary;
+held at the exit like ``c_inside``), ``window_nodes`` (the fluid nodes computed, with
+``transport.window``); with
 walls ``solute_in_solid_max`` (the most solute in a solid node next to the fluid, the only
 solid nodes a step writes; 0 by construction; the summary has its largest value over the run
 and the final value over every solid node).
@@ -49,12 +52,17 @@ from runtime.errors import CaseError
 from runtime.output import RunWriter, resume_run_writer
 
 from .config import Boundaries
-from .membrane_bc import MEMBRANE_SCHEMES
+from .membrane_bc import MEMBRANE_SCHEMES, REFILLS
 from .solver import TransportSolver
 from .walls import check_wall_offset
 from .window import follow, margin_nodes
 
 __all__ = ["TransportParticipant", "TransportSection"]
+
+
+def _json_float(v):
+    """``v`` for a checkpoint's JSON meta: None for None and NaN (not JSON)."""
+    return None if v is None or v != v else float(v)
 
 
 @dataclass(frozen=True)
@@ -82,6 +90,11 @@ class TransportSection:
         :data:`transport_lbm.membrane_bc.MEMBRANE_SCHEMES`): ``"link_flux"`` (default, the
         conservative link-flux bounce-back) or ``"gradient"`` (Zhang & Misbah's
         midpoint-gradient reconstruction, not conservative; docs/transport_membrane_bc.md).
+    membrane_refill : str
+        How a node the moving membrane passes over is refilled from its new side
+        (:data:`transport_lbm.membrane_bc.REFILLS`): ``"linear"`` (default: linear
+        extrapolation) or ``"nearest"`` (the neighbours' values, bounded; the measured uptake
+        balance of each: docs/transport_membrane_bc.md).
     precision : str
         ``"float64"`` or ``"float32"``.
     output_every : int
@@ -105,6 +118,7 @@ class TransportSection:
     initial_inside: float = 0.0
     boundaries: Boundaries = field(default_factory=Boundaries)
     membrane_scheme: str = "link_flux"
+    membrane_refill: str = "linear"
     precision: str = "float64"
     output_every: int = 0
     window: float = 0.0
@@ -116,6 +130,8 @@ class TransportSection:
         require(0.0 <= self.beta <= 1.0, "beta", "must lie in [0, 1]")
         require(self.membrane_scheme in MEMBRANE_SCHEMES, "membrane_scheme",
                 f"{self.membrane_scheme!r} is not one of {', '.join(MEMBRANE_SCHEMES)}")
+        require(self.membrane_refill in REFILLS, "membrane_refill",
+                f"{self.membrane_refill!r} is not one of {', '.join(REFILLS)}")
         require(self.precision in ("float64", "float32"), "precision", "float64 or float32")
         require(self.output_every >= 0, "output_every", "must be >= 0")
         require(self.window >= 0.0, "window", f"must be >= 0 (0: the whole box), got {self.window}")
@@ -163,7 +179,8 @@ class TransportParticipant(Participant):
         self.solver = s = TransportSolver(
             shape, c.diffusivity, c.diffusivity_inside, collision=c.collision, beta=c.beta,
             boundaries=c.boundaries.as_solver_dict(), dtype=np.dtype(c.precision),
-            membrane=c.membrane_scheme, reservoir=c.reservoir, solid=solid)
+            membrane=c.membrane_scheme, reservoir=c.reservoir, solid=solid,
+            refill=c.membrane_refill)
         self.solid_max = 0.0
         s.set_velocity(inputs["flow.velocity"])
         self.triangles = None
@@ -175,6 +192,8 @@ class TransportParticipant(Participant):
             s.set_concentration(np.where(s.flags, c.initial_inside, c.initial_outside))
             # c-bar so far: a cell that leaves before the first diagnostics keeps this one
             self.gone, self.c_inside = False, s.mean_inside()
+            # the uptake balance: solute gained inside against what the membrane let in
+            self.inside0, self.inflow_total, self.balance = s.solute_inside(), 0.0, float("nan")
         else:
             s.set_concentration(c.initial_outside)
         self.margin = 0
@@ -230,6 +249,8 @@ class TransportParticipant(Participant):
         t0 = time.perf_counter()
         s.step(1)
         self.timings["step"] += time.perf_counter() - t0
+        if self.triangles is not None and not self.gone:
+            self.inflow_total += s.membrane_flux()
         if self.writer is not None and (s.step_count % self.cfg.output_every == 0
                                         or s.step_count == self.nsteps):
             self._write()
@@ -242,13 +263,25 @@ class TransportParticipant(Participant):
             out["solute_in_solid_max"] = m = s.solute_in_solid_max(full=False)
             self.solid_max = max(self.solid_max, m)
         if self.triangles is not None:
-            if not self.gone:  # a cell that has left keeps its c-bar at the exit
+            if not self.gone:  # a cell that has left keeps its c-bar and balance at the exit
                 self.c_inside = s.mean_inside()
+                self.balance = self._uptake_balance()
             out.update(c_inside=self.c_inside, solute_inside=s.solute_inside(),
-                       membrane_flux=s.membrane_flux(), inside_nodes=float(s.flags.sum()))
+                       membrane_flux=s.membrane_flux(), inside_nodes=float(s.flags.sum()),
+                       membrane_inflow_total=self.inflow_total, uptake_balance=self.balance)
         if self.margin:
             out["window_nodes"] = float(s.window_nodes)
         return out
+
+    def _uptake_balance(self):
+        """``(S_in(t) - S_in(0)) / sum_steps F_in``: the solute gained inside over what the
+        membrane flux moved in (``membrane_flux`` summed over every step). 1 when the solute
+        enters only through the membrane; the moving-membrane terms (the wall term of
+        ``link_flux``, the refill of nodes that change side) move it away from 1
+        (docs/transport_membrane_bc.md). NaN until the membrane has let any solute in."""
+        if not abs(self.inflow_total) > 1e-12 * max(1.0, abs(self.inside0)):
+            return float("nan")
+        return (self.solver.solute_inside() - self.inside0) / self.inflow_total
 
     def finalize(self):
         if self.writer is not None:
@@ -259,6 +292,7 @@ class TransportParticipant(Participant):
             out["solute_in_solid_max"] = max(self.solid_max, s.solute_in_solid_max())
         if self.triangles is not None:
             out["c_inside"] = self.c_inside if self.gone else s.mean_inside()
+            out["uptake_balance"] = self.balance if self.gone else self._uptake_balance()
         out.update({f"time_{k}_s": v for k, v in self.timings.items()})
         return out
 
@@ -267,7 +301,10 @@ class TransportParticipant(Participant):
                                                  "solute_in_solid_max": self.solid_max,
                                                  "window_margin": self.margin,
                                                  "membrane_gone": getattr(self, "gone", False),
-                                                 "c_inside": getattr(self, "c_inside", None)}
+                                                 "c_inside": getattr(self, "c_inside", None),
+                                                 "inside0": getattr(self, "inside0", None),
+                                                 "inflow_total": _json_float(getattr(self, "inflow_total", 0.0)),
+                                                 "uptake_balance": _json_float(getattr(self, "balance", None))}
 
     def restore_state(self, arrays, meta):
         if meta.get("membrane_gone", False):  # a cell that had left (membrane.on_exit)
@@ -280,5 +317,14 @@ class TransportParticipant(Participant):
 
     def _restore_meta(self, meta):
         self.total0 = float(meta["total_solute0"])
+        if self.triangles is not None:
+            if meta.get("inside0") is None:  # a checkpoint written without the balance
+                self.inflow_total = float("nan")
+            else:
+                f = meta.get("inflow_total")
+                self.inside0 = float(meta["inside0"])
+                self.inflow_total = float("nan") if f is None else float(f)
+            b = meta.get("uptake_balance")
+            self.balance = float("nan") if b is None else float(b)
         self.solid_max = float(meta.get("solute_in_solid_max", 0.0))
         self.margin = int(meta.get("window_margin", 0))

@@ -119,7 +119,8 @@ def build_scene(case: TransportCase) -> Scene:
                              collision=t.collision, beta=t.beta,
                              boundaries=t.boundaries.as_solver_dict(),
                              dtype=np.dtype(case.lattice.dtype), membrane=t.membrane_scheme,
-                             reservoir=t.reservoir, solid=case.geometry.solid(case.lattice.shape))
+                             reservoir=t.reservoir, solid=case.geometry.solid(case.lattice.shape),
+                             refill=t.membrane_refill)
     u = prescribed_velocity(case)
     solver.set_velocity(u)
     _warn_if_unstable(case, float(np.sqrt((u**2).sum(axis=0)).max()))

@@ -29,7 +29,8 @@ from transport_lbm import fields
 from transport_lbm.boundaries import FACE_KINDS, FACES, fill_halo
 from transport_lbm.collision import COLLISIONS
 from transport_lbm.lattice import D3Q7
-from transport_lbm.membrane_bc import MEMBRANE_SCHEMES, link_coefficients, link_wall_velocity, refill_flipped
+from transport_lbm.membrane_bc import (MEMBRANE_SCHEMES, REFILLS, link_coefficients, link_wall_velocity,
+                                       refill_flipped)
 from transport_lbm.storage import allocate_planes
 from transport_lbm.walls import bounce_back, nodes_abs_max, solid_abs_max, wall_geometry
 from transport_lbm.window import box_difference, clip_runs, set_equilibrium_at, shell_nodes
@@ -81,6 +82,10 @@ class TransportSolver:
         the walls, halfway between a fluid node and its solid neighbour (halfway bounce-back,
         :mod:`transport_lbm.walls`). Face boundaries act only on the fluid nodes of a face
         (in a cross-slot box, the inlet and outlet openings).
+    refill : {"linear", "nearest"}
+        How a node the moving membrane passes over gets its concentration from its new side
+        (:func:`transport_lbm.membrane_bc.refill_flipped`): linear extrapolation (default) or
+        the neighbours' values.
     """
 
     SMALL_DOMAIN = 200_000
@@ -91,7 +96,8 @@ class TransportSolver:
     def __init__(self, shape, diffusivity: float, diffusivity_inside: float | None = None, *,
                  collision: str = "hybrid", beta: float = 0.95, boundaries: dict | None = None,
                  dtype=np.float64, membrane: str = "link_flux", reservoir: float | None = None,
-                 check_interval: int = 100, threads: int | None = None, solid=None):
+                 check_interval: int = 100, threads: int | None = None, solid=None,
+                 refill: str = "linear"):
         self.shape = tuple(int(n) for n in shape)
         if len(self.shape) != 3 or min(self.shape) < 2:
             raise CaseError(f"shape: need three sizes >= 2, got {shape}")
@@ -99,6 +105,9 @@ class TransportSolver:
             raise CaseError(f"collision: unknown scheme {collision!r}, choose from {sorted(COLLISIONS)}")
         if membrane not in MEMBRANE_SCHEMES:
             raise CaseError(f"membrane: unknown scheme {membrane!r}, choose from {sorted(MEMBRANE_SCHEMES)}")
+        if refill not in REFILLS:
+            raise CaseError(f"refill: unknown refill {refill!r}, choose from {', '.join(REFILLS)}")
+        self.refill = refill
         if not 0.0 <= beta <= 1.0:
             raise CaseError(f"beta: must lie in [0, 1], got {beta}")
         self.dtype = np.dtype(dtype)
@@ -373,7 +382,8 @@ class TransportSolver:
                                    self._link_uw, self._link_inside, self._link_work)
         self._update_fd_mask(old_cuts if had_membrane else None)
         if had_membrane and len(flipped):
-            refill_flipped(self._src, flipped, changed, flags, self.u[0], self.u[1], self.u[2])
+            refill_flipped(self._src, flipped, changed, flags, self.u[0], self.u[1], self.u[2],
+                           self.refill == "linear")
         if had_membrane:
             changed[box] = False
         if self.reservoir is not None:

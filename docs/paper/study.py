@@ -24,7 +24,10 @@ are taken over ``0 <= t <= t_exit`` (the whole run after t = 0 when the cell has
 left); ``dbar_max`` is the largest area-averaged damage, ``dmax`` the largest nodal damage at the
 end (damage never heals), ``lysis_fraction`` the fraction of membrane triangles with d = 1 at the
 end, ``cbar_exit`` the volume-averaged solute concentration inside the cell at ``t_exit``
-(in units of the inflow concentration).
+(in units of the inflow concentration), ``uptake_balance`` the solute gained inside by
+``t_exit`` over what the membrane flux let in (the transport's ``uptake_balance``; for runs
+written without it, from the sampled ``solute_inside`` and ``membrane_flux`` series): 1 when
+the solute enters only through the membrane (docs/paper/README.md, "Uptake balance").
 """
 
 from __future__ import annotations
@@ -40,8 +43,8 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 COLUMNS = ("figure", "re", "ca", "eta", "lambda_mu", "pe", "nodes_across", "damage", "dxz_max", "height_max",
-           "dbar_max", "dmax", "lysis_fraction", "cbar_exit", "exit_time", "turn_deg", "t_end",
-           "wall_s", "restarted_from", "point")
+           "dbar_max", "dmax", "lysis_fraction", "cbar_exit", "uptake_balance", "exit_time",
+           "turn_deg", "t_end", "wall_s", "restarted_from", "point")
 INTS = ("nodes_across", "restarted_from")
 #: lambda_mu and Pe of the study's three cells, for rows of results.csv without those columns
 STUDY_CELLS = {0.4: (0.5, 2.0), 40.0: (5.0, 20.0), 80.0: (7.0, 28.0)}
@@ -116,6 +119,28 @@ def _wall(run: Path, summary: dict) -> dict:
     return {"wall_s": summary.get("wall_s"), "restarted_from": summary.get("restarted_from", 0)}
 
 
+def _finite_or_none(v):
+    return v if v is not None and np.isfinite(v) else None
+
+
+def uptake_balance(d):
+    """The series of the solute gained inside over the membrane's inflow so far, from the
+    diagnostics ``d`` (:func:`runtime.output.read_diagnostics`): the transport's own
+    ``uptake_balance`` when written, else ``(S_in - S_in[0]) / integral of membrane_flux`` from
+    the sampled series (trapezoids over the steps); None without a transport membrane. NaN
+    where nothing has come in yet."""
+    if "transport.uptake_balance" in d:
+        return np.asarray(d["transport.uptake_balance"], dtype=float)
+    if "transport.solute_inside" not in d or "transport.membrane_flux" not in d:
+        return None
+    s_in = np.asarray(d["transport.solute_inside"], dtype=float)
+    flux = np.asarray(d["transport.membrane_flux"], dtype=float)
+    step = np.asarray(d["step"], dtype=float)
+    inflow = np.concatenate([[0.0], np.cumsum(0.5 * (flux[1:] + flux[:-1]) * np.diff(step))])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(np.abs(inflow) > 1e-12, (s_in - s_in[0]) / inflow, np.nan)
+
+
 def read_run(run_dir) -> dict:
     """One run's record (module docstring): scalars and the time series."""
     from runtime.output import read_diagnostics
@@ -148,6 +173,7 @@ def read_run(run_dir) -> dict:
     a = float(lat["radius"])
     c_in = np.asarray(d.get("transport.c_inside", np.full_like(t, np.nan)), dtype=float)
     exit_t = (t_exit - t0) / spt if t_exit is not None else None
+    balance = uptake_balance(d)
     x_l = (np.asarray(d["membrane.cx"]) - centre[0]) / l
     y_l = ((np.asarray(d["membrane.cy"]) - y_centre) / l if "membrane.cy" in d
            else np.full_like(t, np.nan))
@@ -162,6 +188,9 @@ def read_run(run_dir) -> dict:
         "dmax": float(d["membrane.d_max"][-1]),
         "lysis_fraction": float(d["membrane.n_full_damage"][-1]) / int(lat["triangles"]),
         "cbar_exit": float(np.interp(exit_t, t, c_in)) if exit_t is not None else None,
+        "uptake_balance": _finite_or_none(
+            None if balance is None else
+            float(np.interp(exit_t if exit_t is not None else t[-1], t, balance))),
         "exit_time": exit_t,
         "turn_deg": (turn_angle(x_l[window], y_l[window]) if "membrane.cy" in d else None),
         "t_end": float(t[-1]),
@@ -549,7 +578,8 @@ def write_figures(recs, here):
                 " (squares: finer)", extra=[r for r in fine if r["re"] < 60])
         write_table(here / "fig14.csv", sorted(f14, key=lambda r: (r["re"], r["eta"])), COLUMNS)
     if visc:
-        tables["eta"] = markdown_table(sorted(visc, key=lambda r: (r["re"], r["eta"])))
+        tables["eta"] = markdown_table(sorted(visc + fine, key=lambda r: (r["re"], r["eta"],
+                                                                           r["nodes_across"])))
     for fig, eta in (("16", 10.0), ("17", 40.0)):
         rr = [r for r in visc if r["eta"] == eta]
         ff = [r for r in fine if r["eta"] == eta]

@@ -182,6 +182,7 @@ def test_float32_reaches_the_flow_solver(storage):
     ("flow", "collision", "mrt"),
     ("flow", "kernel", "gauss"),
     ("transport", "membrane_scheme", "exact"),
+    ("transport", "membrane_refill", "cubic"),
     ("transport", "precision", "half"),
     ("membrane", "backend", "petsc"),
 ])

@@ -71,3 +71,24 @@ def test_transport_replay_is_bitwise(tmp_path, scheme):
     assert diffs == {}  # the transport writes nothing: its diagnostics are the check
     assert result.diagnostics == live["transport"].diagnostics
     assert live["transport"].diagnostics["transport.c_inside"][-1] > 0
+
+
+def test_uptake_balance_compares_the_solute_gained_inside_with_the_membrane_inflow():
+    # transport.uptake_balance = (solute inside - its initial value) / (membrane_flux summed
+    # over every step): 1 where solute enters only through the membrane. The link-flux scheme
+    # is conservative at rest, so after the first step it is 1 to round-off; the deforming
+    # cell's refilled nodes then move it by a few per cent (measured 1.05-1.11 here)
+    tp, d = run(tiny_case(40, damage=0.5))
+    b = np.array(d["transport.uptake_balance"])
+    total = np.array(d["transport.membrane_inflow_total"])
+    flux = np.array(d["transport.membrane_flux"])
+    assert abs(b[0] - 1.0) < 1e-4
+    assert np.all((b > 0.95) & (b < 1.15))
+    assert total[-1] == pytest.approx(flux.sum(), rel=1e-12)  # diagnostics every step here
+    sin = np.array(d["transport.solute_inside"])  # the gains between samples add up
+    assert np.allclose(b[1:] * total[1:] - b[0] * total[0], sin[1:] - sin[0], rtol=1e-9,
+                       atol=1e-12)
+    # an intact membrane lets nothing in: no balance to take
+    _, d0 = run(tiny_case(6, damage=0.0))
+    assert np.all(np.isnan(d0["transport.uptake_balance"]))
+    assert np.all(np.array(d0["transport.membrane_inflow_total"]) == 0.0)

@@ -53,3 +53,27 @@ def test_steady_slab_is_exact(membrane, collision):
     c = s.concentration()
     np.testing.assert_allclose(c, np.broadcast_to(_exact(np.arange(NX))[:, None, None], c.shape),
                                rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("refill, want", [("linear", 3.0), ("nearest", 2.8)])
+def test_refill_of_a_flipped_node_from_its_new_side(refill, want):
+    # c = x on a 6 x 3 x 3 box, the node (3, 1, 1) just flipped to the side x <= 3: along -x the
+    # linear refill extrapolates 2 c(2) - c(1) = 3 (the profile, exact), the nearest takes
+    # c(2) = 2; along +-y, +-z the neighbours (3, ., .) give 3 either way (no second node on
+    # the side); the refill is the mean of the five estimates, at rest the equilibrium
+    from transport_lbm.membrane_bc import refill_flipped
+
+    shape = (6, 3, 3)
+    c = np.broadcast_to(np.arange(6.0)[:, None, None], shape)
+    planes = tuple(np.zeros((8, 5, 5)) for _ in range(7))
+    planes[0][1:-1, 1:-1, 1:-1] = c
+    flags = np.zeros(shape, bool)
+    flags[:4] = True
+    changed = np.zeros(shape, bool)
+    changed[3, 1, 1] = True
+    u = np.zeros(shape)
+    refill_flipped(planes, np.array([[3, 1, 1]], dtype=np.int64), changed, flags, u, u, u,
+                   refill == "linear")
+    got = [p[4, 2, 2] for p in planes]
+    assert sum(got) == pytest.approx(want, rel=1e-14)
+    assert got[0] == pytest.approx(0.25 * want) and got[1] == pytest.approx(0.125 * want)

@@ -7,13 +7,14 @@ import functools
 import numpy as np
 import pytest
 
+from transport_lbm.membrane_bc import REFILLS
 from transport_lbm.analytic import sphere_uptake
 from transport_lbm.meshes import octasphere
 from transport_lbm.solver import TransportSolver
 
 
 def run_sphere(a, L, d_in=0.125, collision="hybrid", speed=0.0, fractions=(0.05, 0.1, 0.2, 0.4, 0.8),
-               refinement=5, dtype=np.float64, membrane="link_flux"):
+               refinement=5, dtype=np.float64, membrane="link_flux", refill="linear"):
     """c-bar inside at t_k = f_k a^2 / (D min(L, 1)); returns (steps, c-bar, analytic)."""
     n = int(2 * a + 6)
     centre = np.full(3, (n - 1) / 2)
@@ -22,7 +23,7 @@ def run_sphere(a, L, d_in=0.125, collision="hybrid", speed=0.0, fractions=(0.05,
     p, t = octasphere(refinement, a, centre)
     perm = L * d_in / a
     s = TransportSolver((nx, n, n), 1.0, d_in, collision=collision, reservoir=1.0, dtype=dtype,
-                        membrane=membrane)
+                        membrane=membrane, refill=refill)
     vel = None
     if speed:
         s.set_velocity([speed, 0.0, 0.0])
@@ -83,13 +84,20 @@ def test_sphere_convergence(L, membrane):
     assert order > 1.5
 
 
-def test_moving_sphere_same_as_fixed():
-    """Carried by u = (0.02, 0, 0) over 13 lattice units: c-bar within 1 % of the fixed sphere's."""
+#: bound on the moving sphere's c-bar against the fixed one's per refill (measured max: linear
+#: 0.27 %, nearest 1.07 %, at the first sample: the first-order refill)
+MOVING_BOUND = {"linear": 0.01, "nearest": 0.015}
+
+
+@pytest.mark.parametrize("refill", REFILLS)
+def test_moving_sphere_same_as_fixed(refill):
+    """Carried by u = (0.02, 0, 0) over 13 lattice units: c-bar within MOVING_BOUND of the fixed
+    sphere's, for each refill of the nodes the membrane passes over."""
     _, fixed, ref = cached_sphere(10.0, 1.0)
-    _, moving, _ = run_sphere(10.0, 1.0, speed=0.02)
+    _, moving, _ = run_sphere(10.0, 1.0, speed=0.02, refill=refill)
     diff = np.abs(moving / fixed - 1)
     print(fixed, moving, diff)
-    assert diff.max() < 0.01
+    assert diff.max() < MOVING_BOUND[refill]
 
 
 @pytest.mark.slow
