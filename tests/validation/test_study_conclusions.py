@@ -191,3 +191,50 @@ def test_fig8_the_damaged_cell_deforms_more_than_the_undamaged_one(nodes):
     t = b["t"][(b["t"] >= 1.5) & (b["t"] <= nod["exit_time"])]
     assert t.size > 10
     assert np.all(np.interp(t, a["t"], a["D_xz"]) >= np.interp(t, b["t"], b["D_xz"]) - 1e-3)
+
+
+def test_1_eta_10_differs_at_the_study_resolution_too():
+    """The eta = 10 difference of conclusion 1 is not the 40-across resolution: at 80 across the
+    Re 40 cell deforms as at 40 (D_XZ max within 2 %) and stays below the Re 0.4 cell (40 across)
+    in D_XZ max and d-bar max by more than 5 %."""
+    visc, fine, coarse = run(0.4, 10.0), run(40.0, 10.0, nodes=80), run(40.0, 10.0)
+    assert fine["dxz_max"] == pytest.approx(coarse["dxz_max"], rel=0.02)
+    assert fine["dxz_max"] < 0.95 * visc["dxz_max"]
+    assert fine["dbar_max"] < 0.95 * visc["dbar_max"]
+
+
+def test_fig16_the_spiral_damages_and_takes_up_more_than_re40_at_80_across():
+    """Fig. 16 at the study's resolution (eta = 10, 80 across): the Re 80 cell's d-bar max and
+    a3/2a max above the Re 40 cell's by more than 5 %, and its c-bar at exit higher, also as
+    c-bar / B (the solute that came through the membrane, B the uptake balance)."""
+    spiral, inert = run(80.0, 10.0, nodes=80), run(40.0, 10.0, nodes=80)
+    assert spiral["dbar_max"] > 1.05 * inert["dbar_max"]
+    assert spiral["height_max"] > 1.05 * inert["height_max"]
+    assert spiral["cbar_exit"] > inert["cbar_exit"]
+    assert (spiral["cbar_exit"] / spiral["uptake_balance"]
+            > inert["cbar_exit"] / inert["uptake_balance"])
+
+
+def _balanced(min_re, max_re):
+    rows = [r for r in _rows() if r.get("uptake_balance") not in ("", None)
+            and min_re <= float(r["re"]) <= max_re]
+    assert rows, f"no run with an uptake balance at Re {min_re}-{max_re} in {RESULTS}"
+    return [(r["point"], float(r["uptake_balance"])) for r in rows]
+
+
+def test_uptake_balance_of_the_viscous_regime_runs():
+    """Re 0.4 (the cell slow through the cross-slot): the solute gained inside by the exit is
+    what came through the membrane within 3 % (uptake_balance; measured 0.98-1.01)."""
+    for point, b in _balanced(0.0, 1.0):
+        assert abs(b - 1.0) < 0.03, point
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "the transport's default (link_flux, linear refill) gains solute that never crossed the "
+    "membrane as the inertial-regime cell moves far and fast: uptake_balance at the exit 1.087 "
+    "(Re 40, eta 10) and 1.26 (Re 80, eta 10) at 80 across, 1.26 at 40 across "
+    "(docs/transport_membrane_bc.md); their c-bar at exit is high by that factor"))
+def test_uptake_balance_of_the_inertial_regime_runs():
+    """Re 40 and 80: uptake_balance at the exit within 3 % of 1, as at Re 0.4."""
+    for point, b in _balanced(10.0, 100.0):
+        assert abs(b - 1.0) < 0.03, point
