@@ -91,14 +91,20 @@ def test_failed_step_is_read_from_the_instability_message(evt):
     assert evt._failed_step("participant 'flow' failed: MemoryError") is None
 
 
-def test_the_recorded_reference_and_the_kept_rows_reproduce_the_shipped_table(evt, tmp_path):
-    """``--ref-recorded re40_n80 --keep-recorded`` with no new run rebuilds the shipped result
-    from the study's recorded tables: the same rows and presets (the run folders are gone)."""
-    shipped = ROOT / "bench" / "results" / "error_vs_time.json"
+@pytest.mark.parametrize("name, point", [
+    ("error_vs_time.json", "re40_n80"),
+    ("error_vs_time_re0.4.json", "re0.4_ca/nodes_across=40_ca=0.2_membrane.output_every=100_"
+                                 "transport.output_every=1800_checkpoint_every=2000")])
+def test_the_recorded_reference_and_the_kept_rows_reproduce_the_shipped_table(evt, tmp_path, name,
+                                                                              point):
+    """``--ref-recorded POINT --keep-recorded`` with no new run rebuilds the shipped result
+    from the study's recorded tables: the same rows and presets (the run folders are gone);
+    for Re 40 and for Re 0.4."""
+    shipped = ROOT / "bench" / "results" / name
     out = tmp_path / "evt.json"
     out.write_text(shipped.read_text())
     old = json.loads(shipped.read_text())
-    new = evt.main(["--ref-recorded", "re40_n80", "--keep-recorded", "--order-min-nodes",
+    new = evt.main(["--ref-recorded", point, "--keep-recorded", "--order-min-nodes",
                     str(old["order_min_nodes"]), "--out-json", str(out),
                     "--out-csv", str(tmp_path / "evt.csv"), "--out-png", str(tmp_path / "e.png")])
     strip = [{k: v for k, v in r.items() if k != "cpu_model"} for r in new["runs"]]
@@ -129,3 +135,15 @@ def test_observed_order_with_the_references_own_error(evt):
     flat = [_row("ref", 80, 1000.0, 0.0, reference=True), _row("40", 40, 1.0, 0.1),
             _row("60", 60, 1.0, 0.1)]  # no decrease: the fit runs to the lower bound
     assert evt.observed_order_finite_ref(flat, "dxz", 80) is None
+
+
+def test_re04_errors_fall_with_resolution():
+    """The shipped Re 0.4 table: every output's error falls from 16 to 24 to 32 across, and the
+    order fitted against the finite 40-across reference is at least 2 (measured 2.0-3.0)."""
+    res = json.loads((ROOT / "bench" / "results" / "error_vs_time_re0.4.json").read_text())
+    rows = {r["nodes_across"]: r for r in res["runs"] if r["group"] == "nodes_across"
+            and not r["reference"]}
+    assert sorted(rows) == [16, 24, 32] and res["reference_nodes_across"] == 40
+    for k in ("dxz", "dbar_max", "dmax", "cbar_exit"):
+        assert rows[16][k] > rows[24][k] > rows[32][k] > 0, k
+        assert res["outputs"][k]["observed_order_finite_ref"] >= 2.0, k
