@@ -39,6 +39,7 @@ and the initial total solute of the summary.
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Optional
@@ -58,6 +59,10 @@ from .walls import check_wall_offset
 from .window import follow, margin_nodes
 
 __all__ = ["TransportParticipant", "TransportSection"]
+
+
+#: |uptake_balance - 1| above which the run's end says that c_inside is not the membrane's uptake
+BALANCE_WARN = 0.1
 
 
 def _json_float(v):
@@ -292,7 +297,14 @@ class TransportParticipant(Participant):
             out["solute_in_solid_max"] = max(self.solid_max, s.solute_in_solid_max())
         if self.triangles is not None:
             out["c_inside"] = self.c_inside if self.gone else s.mean_inside()
-            out["uptake_balance"] = self.balance if self.gone else self._uptake_balance()
+            out["uptake_balance"] = b = self.balance if self.gone else self._uptake_balance()
+            if abs(b - 1.0) > BALANCE_WARN:  # False for NaN: nothing came in
+                print(f"transport: the solute inside the membrane is {b:.3g} times what crossed "
+                      f"it (transport.uptake_balance): c_inside carries solute made or lost at "
+                      f"the moving membrane (transport.membrane_scheme = "
+                      f"{self.cfg.membrane_scheme!r}, membrane_refill = "
+                      f"{self.cfg.membrane_refill!r}; docs/transport_membrane_bc.md)",
+                      file=sys.stderr)
         out.update({f"time_{k}_s": v for k, v in self.timings.items()})
         return out
 

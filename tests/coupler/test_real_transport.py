@@ -88,7 +88,22 @@ def test_uptake_balance_compares_the_solute_gained_inside_with_the_membrane_infl
     sin = np.array(d["transport.solute_inside"])  # the gains between samples add up
     assert np.allclose(b[1:] * total[1:] - b[0] * total[0], sin[1:] - sin[0], rtol=1e-9,
                        atol=1e-12)
+    # the run's end names a balance off by more than BALANCE_WARN (here within it: silent)
+    from transport_lbm.participant import BALANCE_WARN
+
+    assert abs(b[-1] - 1.0) < BALANCE_WARN
     # an intact membrane lets nothing in: no balance to take
     _, d0 = run(tiny_case(6, damage=0.0))
     assert np.all(np.isnan(d0["transport.uptake_balance"]))
     assert np.all(np.array(d0["transport.membrane_inflow_total"]) == 0.0)
+
+
+def test_an_uptake_balance_off_by_more_than_its_bound_is_named_at_the_end(capsys, monkeypatch):
+    """finalize says so on stderr when |uptake_balance - 1| > BALANCE_WARN (the bound lowered
+    here below the tiny case's measured 1.05-1.11)."""
+    import transport_lbm.participant as tp
+
+    monkeypatch.setattr(tp, "BALANCE_WARN", 0.01)
+    run(tiny_case(40, damage=0.5))
+    err = capsys.readouterr().err
+    assert "transport: the solute inside the membrane is" in err and "uptake_balance" in err
