@@ -280,8 +280,12 @@ def write_series(name, rec):
 
 
 def plot_fig8(recs, path):
+    """Fig. 8: D_XZ, d-bar and c-bar against t U/l; one colour per Re and resolution in every
+    panel, the run without damage in its damaged twin's colour, dashed or dotted."""
     plt = _plt()
     fig, ax = plt.subplots(1, 3, figsize=(12, 3.6))
+    pairs = sorted({(r["re"], r["nodes_across"]) for r in recs})
+    colour = {key: f"C{k}" for k, key in enumerate(pairs)}
     for r in sorted(recs, key=lambda r: (r["re"], not r["damage"])):
         s = r["series"]
         lab = (f"Re = {r['re']:g}, {r['nodes_across']} across"
@@ -293,10 +297,11 @@ def plot_fig8(recs, path):
                                          ("c_inside", r"$\bar c$"))):
             if key != "D_xz" and not r["damage"]:
                 continue
-            line, = ax[k].plot(s["t"][m], np.asarray(s[key])[m], ls, label=lab)
+            c = colour[(r["re"], r["nodes_across"])]
+            ax[k].plot(s["t"][m], np.asarray(s[key])[m], ls, color=c, label=lab)
             if r["exit_time"] is not None:
                 ax[k].plot([r["exit_time"]], [np.interp(r["exit_time"], s["t"], s[key])], "o",
-                           mfc="none", color=line.get_color())
+                           mfc="none", color=c)
             ax[k].set_xlabel("$t U / l$")
             ax[k].set_ylabel(name)
     for a, lab in zip(ax, "abc"):

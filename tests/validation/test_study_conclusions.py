@@ -238,3 +238,29 @@ def test_uptake_balance_of_the_inertial_regime_runs():
     """Re 40 and 80: uptake_balance at the exit within 3 % of 1, as at Re 0.4."""
     for point, b in _balanced(10.0, 100.0):
         assert abs(b - 1.0) < 0.03, point
+
+
+def _no_damage(re, nodes):
+    nod = [r for r in _rows() if float(r["re"]) == re and r["damage"] == "False"
+           and int(r["nodes_across"]) == nodes]
+    assert nod, f"no recorded no-damage run at Re {re}, {nodes} across in {RESULTS}"
+    return {k: (float(v) if v not in ("", None) and k not in ("figure", "point", "damage")
+                else v) for k, v in nod[-1].items()}
+
+
+def _largest_gap(dam, nod):
+    """max |D_XZ,damaged(t) - D_XZ,undamaged(t)| over 0 <= t <= the undamaged cell's exit."""
+    a, b = series(dam), series(nod)
+    t = b["t"][(b["t"] >= 0.0) & (b["t"] <= nod["exit_time"])]
+    return float(np.max(np.abs(np.interp(t, a["t"], a["D_xz"]) - np.interp(t, b["t"], b["D_xz"]))))
+
+
+def test_fig8_at_re04_damage_leaves_the_deformation_as_it_is():
+    """Fig. 8(a): "in the viscous regime, due to the relatively small membrane damage, there is
+    visually no difference" between D_XZ(t) with and without damage. Here (40 across) the two
+    differ by less than 5 % of the peak over the cross-slot (measured 0.0067, 1.6 %), less than
+    a third of the Re 40 cell's gap at 80 across (0.024)."""
+    gap04 = _largest_gap(run(0.4, 0.0), _no_damage(0.4, 40))
+    gap40 = _largest_gap(run(40.0, 0.0, nodes=80), _no_damage(40.0, 80))
+    assert gap04 < 0.05 * _no_damage(0.4, 40)["dxz_max"]
+    assert gap04 < gap40 / 3.0
