@@ -126,6 +126,13 @@ bulk D3Q7 hybrid scheme is linearly stable at these speeds for any ``D`` here
 across (a = 8, D3Q7 hybrid, link flux) blew up at ``U/D = 12.5`` (Pe 100: c = -14.6 next to the
 membrane at step 900 of 2053) and ran to its end at 3.75 (Pe 30) and 1.25 (Pe 10). The limit is
 the largest measured stable value; the bracket (3.75, 12.5) is not resolved further."""
+TRANSPORT_GAIN_UD = 1.0
+"""``U/D`` (lattice) from which the transport's default moving-membrane treatment (``link_flux``
+with the ``linear`` refill) gives a warning: as the cell crosses the cross-slot it was measured
+to gain solute inside that never crossed the membrane, uptake balance at the exit 1.087 at
+``U/D`` = 1.25 (Re 40, eta 10, 80 across), 1.26 at 2.5 (40 across), 1.29 at 3.1 (32 across,
+and exponential growth down the outlet arm after the exit); the Re 0.4 cell (``U/D`` 0.25 at 40
+across) within 1 % (docs/transport_membrane_bc.md, "Moving membrane over long distances")."""
 MAXWELL_MIN_STEPS = 2.0
 """Shortest Maxwell time in lattice steps (:mod:`membrane_fem.viscosity`: t_M >= a few dt)."""
 MAXWELL_ACCURACY = 0.1
@@ -753,6 +760,21 @@ def _merge(derived: dict, user: dict, where: str) -> dict:
     return out
 
 
+def _warn_transport_gain(res: dict, tr: dict, g) -> None:
+    """AccuracyWarning where the membrane's uptake is measured to carry the default moving-
+    membrane treatment's gain (:data:`TRANSPORT_GAIN_UD`)."""
+    lat = res["lattice"]
+    ud = lat["u_mean"] / lat["diffusivity"]
+    if (g.damage and ud >= TRANSPORT_GAIN_UD and tr.get("membrane_scheme", "link_flux") == "link_flux"
+            and tr.get("membrane_refill", "linear") == "linear"):
+        warnings.warn(
+            f"transport.membrane_scheme: U/D = {ud:.3g} >= {TRANSPORT_GAIN_UD:g} with link_flux "
+            "and the linear refill: c-bar was measured to gain solute that never crossed the "
+            "membrane (uptake balance at the exit 1.09 at U/D 1.25, 1.26 at 2.5; more after the "
+            "exit); 'gradient' kept it within 1.2 % (transport.uptake_balance reports it; "
+            "docs/transport_membrane_bc.md)", AccuracyWarning, stacklevel=3)
+
+
 def expand_case(data: dict) -> dict:
     """The case file with its ``[case]`` groups turned into lattice tables.
 
@@ -785,6 +807,7 @@ def expand_case(data: dict) -> dict:
     out["flow"] = {"storage": FLOW_STORAGE, **_merge(flow, flow_user, "flow")}
     out[mem_name] = _merge(mem, mem_user, mem_name)
     out["transport"] = {**tr_defaults, **_merge(tr, tr_user, "transport")}
+    _warn_transport_gain(res, out["transport"], g)
     coupling = dict(data.get("coupling") or {})
     if "steps" in coupling:
         raise CaseError("coupling.steps: set by case.t_end (and the start position) in a case "

@@ -196,3 +196,25 @@ def test_bgk_with_late_damage_is_refused_where_it_failed():
     eta = _late_damage_case(b["bgk_nodes"], 3.8)
     eta["case"]["eta"] = b["weber_eta"]
     assert bgk(eta) == []
+
+
+@pytest.mark.parametrize("name, transport, warned", [
+    ("re0.4", {}, False),                                  # U/D 0.25: balance within 1 %
+    ("re40", {}, True),                                    # U/D 1.25: 1.087 at the exit
+    ("re80", {}, True),
+    ("re40", {"membrane_scheme": "gradient"}, False),      # 1.006 / 0.988 measured
+    ("re40", {"membrane_refill": "nearest"}, False),       # bounded (0.86-0.89)
+])
+def test_the_transport_gain_is_warned_where_it_was_measured(name, transport, warned):
+    """The converter warns (transport.membrane_scheme) from U/D = TRANSPORT_GAIN_UD with the
+    default link_flux and linear refill, where the uptake balance was measured off by 9-26 %
+    (docs/transport_membrane_bc.md), and not for the Re 0.4 cell or the other treatments."""
+    data = tomllib.loads((ROOT / "cases" / "paper" / f"{name}.toml").read_text())
+    if transport:
+        data["transport"] = {**data.get("transport", {}), **transport}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        expand_case(data)
+    got = [str(w.message) for w in caught if issubclass(w.category, AccuracyWarning)
+           and str(w.message).startswith("transport.membrane_scheme:")]
+    assert bool(got) == warned, got
