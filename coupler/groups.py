@@ -57,6 +57,7 @@ from membrane_fem.mesh import edges_of, octahedron_sphere
 from runtime.caseio import build, require
 from runtime.errors import CaseError
 from runtime.output import read_diagnostics
+from transport_lbm.membrane_bc import DEFAULT_REFILL, DEFAULT_SCHEME
 
 __all__ = ["CrossSlotGroups", "TAU_LIMIT", "EDGE_RANGE", "STABILITY_LIMIT", "MAXWELL_MIN_STEPS",
            "MEASURED_BOUNDS", "measured_bounds", "weber_max",
@@ -765,8 +766,9 @@ def _warn_transport_gain(res: dict, tr: dict, g) -> None:
     membrane treatment's gain (:data:`TRANSPORT_GAIN_UD`)."""
     lat = res["lattice"]
     ud = lat["u_mean"] / lat["diffusivity"]
-    if (g.damage and ud >= TRANSPORT_GAIN_UD and tr.get("membrane_scheme", "link_flux") == "link_flux"
-            and tr.get("membrane_refill", "linear") == "linear"):
+    scheme = tr.get("membrane_scheme", DEFAULT_SCHEME)
+    refill = tr.get("membrane_refill", DEFAULT_REFILL)
+    if g.damage and ud >= TRANSPORT_GAIN_UD and scheme == "link_flux" and refill == "linear":
         warnings.warn(
             f"transport.membrane_scheme: U/D = {ud:.3g} >= {TRANSPORT_GAIN_UD:g} with link_flux "
             "and the linear refill: c-bar was measured to gain solute that never crossed the "

@@ -20,7 +20,7 @@ from typing import Optional
 from runtime.caseio import load_case, require
 from transport_lbm.boundaries import FACE_KINDS
 from transport_lbm.collision import COLLISIONS
-from transport_lbm.membrane_bc import MEMBRANE_SCHEMES, REFILLS
+from transport_lbm.membrane_bc import DEFAULT_REFILL, DEFAULT_SCHEME, MEMBRANE_SCHEMES, REFILLS
 from transport_lbm.walls import crossslot_solid, duct_solid
 
 __all__ = ["Face", "Boundaries", "Lattice", "Transport", "Initial", "Velocity", "Membrane", "Run",
@@ -123,8 +123,8 @@ class Transport:
     diffusivity_inside: Optional[float] = None
     collision: str = "hybrid"
     beta: float = 0.95
-    membrane_scheme: str = "link_flux"
-    membrane_refill: str = "linear"
+    membrane_scheme: str = DEFAULT_SCHEME
+    membrane_refill: str = DEFAULT_REFILL
     reservoir: Optional[float] = None
     boundaries: Boundaries = field(default_factory=Boundaries)
 

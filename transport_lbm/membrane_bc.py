@@ -57,6 +57,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["link_coefficients", "link_wall_velocity", "apply_link_flux", "apply_gradient", "refill_flipped", "REFILLS",
+           "DEFAULT_SCHEME", "DEFAULT_REFILL",
            "MembraneScheme", "MEMBRANE_SCHEMES"]
 
 _C = np.array([[0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
@@ -177,6 +178,8 @@ def _usable(changed, new_flags, side, a, b, c):
 
 #: How :func:`refill_flipped` estimates a flipped node's concentration from its new side.
 REFILLS = ("linear", "nearest")
+#: The membrane scheme and the refill a solver or a case takes when it names none.
+DEFAULT_SCHEME, DEFAULT_REFILL = "link_flux", "linear"
 
 
 @njit(cache=True, nogil=True)

@@ -53,7 +53,7 @@ from runtime.errors import CaseError
 from runtime.output import RunWriter, resume_run_writer
 
 from .config import Boundaries
-from .membrane_bc import MEMBRANE_SCHEMES, REFILLS
+from .membrane_bc import DEFAULT_REFILL, DEFAULT_SCHEME, MEMBRANE_SCHEMES, REFILLS
 from .solver import TransportSolver
 from .walls import check_wall_offset
 from .window import follow, margin_nodes
@@ -122,8 +122,8 @@ class TransportSection:
     initial_outside: float = 1.0
     initial_inside: float = 0.0
     boundaries: Boundaries = field(default_factory=Boundaries)
-    membrane_scheme: str = "link_flux"
-    membrane_refill: str = "linear"
+    membrane_scheme: str = DEFAULT_SCHEME
+    membrane_refill: str = DEFAULT_REFILL
     precision: str = "float64"
     output_every: int = 0
     window: float = 0.0

@@ -29,8 +29,8 @@ from transport_lbm import fields
 from transport_lbm.boundaries import FACE_KINDS, FACES, fill_halo
 from transport_lbm.collision import COLLISIONS
 from transport_lbm.lattice import D3Q7
-from transport_lbm.membrane_bc import (MEMBRANE_SCHEMES, REFILLS, link_coefficients, link_wall_velocity,
-                                       refill_flipped)
+from transport_lbm.membrane_bc import (DEFAULT_REFILL, DEFAULT_SCHEME, MEMBRANE_SCHEMES, REFILLS,
+                                       link_coefficients, link_wall_velocity, refill_flipped)
 from transport_lbm.storage import allocate_planes
 from transport_lbm.walls import bounce_back, nodes_abs_max, solid_abs_max, wall_geometry
 from transport_lbm.window import box_difference, clip_runs, set_equilibrium_at, shell_nodes
@@ -95,9 +95,9 @@ class TransportSolver:
 
     def __init__(self, shape, diffusivity: float, diffusivity_inside: float | None = None, *,
                  collision: str = "hybrid", beta: float = 0.95, boundaries: dict | None = None,
-                 dtype=np.float64, membrane: str = "link_flux", reservoir: float | None = None,
+                 dtype=np.float64, membrane: str = DEFAULT_SCHEME, reservoir: float | None = None,
                  check_interval: int = 100, threads: int | None = None, solid=None,
-                 refill: str = "linear"):
+                 refill: str = DEFAULT_REFILL):
         self.shape = tuple(int(n) for n in shape)
         if len(self.shape) != 3 or min(self.shape) < 2:
             raise CaseError(f"shape: need three sizes >= 2, got {shape}")
